@@ -1,0 +1,22 @@
+"""Discrete planners: ``plan(world) -> actions[N]`` for one timestep (DESIGN.md section 5)."""
+
+from __future__ import annotations
+
+from sjrl.planners.base import Planner
+from sjrl.planners.causal_pibt import CausalPIBT
+from sjrl.planners.pibt import PIBT
+from sjrl.planners.shields import NACS, NVCS
+
+PLANNERS: dict[str, type[Planner]] = {p.name: p for p in (CausalPIBT, NVCS, NACS, PIBT)}
+
+
+def make_planner(name: str, world, heuristic, guidance, seed: int = 0) -> Planner:
+    """The planner called ``name`` for ``world``; ValueError for unknown names or models."""
+    try:
+        cls = PLANNERS[name]
+    except KeyError:
+        raise ValueError(f"unknown planner {name!r} (planners: {', '.join(PLANNERS)})") from None
+    return cls(world, heuristic, guidance, seed)
+
+
+__all__ = ["PLANNERS", "Planner", "make_planner"]

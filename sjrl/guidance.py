@@ -1,0 +1,464 @@
+"""Guidance graphs (edge costs) and backward-Dijkstra heuristic tables.
+
+A guidance graph is an array ``w[V, 5]`` (float64) of edge costs: ``w[v, d]`` for leaving
+vertex v towards E, S, W, N (``d = 0..3``) and ``w[v, 4]`` for waiting or rotating in
+place. Edges that leave the map (``nbr[v, d] == -1``) hold ``np.inf`` so that misuse shows.
+
+A :class:`HeuristicTable` holds ``h[g][s]``, the least cost from state s to any state at
+goal vertex g, as float32. With rotations the states are ``s = 4*v + o`` and the forward
+edges are ``FW`` from ``(v, o)`` to ``(nbr[v, o], o)`` at ``w[v, o]`` and ``CR`` / ``CCR``
+to ``(v, o +- 1)`` at ``w[v, 4]``; without rotations the states are the vertices and a
+move from v to ``nbr[v, d]`` costs ``w[v, d]``. Tables are found by Dijkstra on the
+reversed graph (scipy.sparse.csgraph), all goals at once where they fit a memory budget,
+else per goal on demand behind an LRU slot buffer.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+
+from sjrl.grid import Map
+
+WAIT = 4
+"""Column of ``w`` that holds the wait / rotate cost."""
+
+UNIFORM_COST = 5.5
+"""Default cost of every edge (the seed paper's initial mean)."""
+
+EXPERT_WITH, EXPERT_AGAINST, EXPERT_WAIT = 3.0, 7.0, 5.5
+"""Expert prior: cost along an aisle's preferred direction, against it, and of waiting."""
+
+DIRECTION_NAMES = ("E", "S", "W", "N", "wait")
+
+DEFAULT_BUDGET_BYTES = 512 * 2**20
+
+MIN_SLOTS = 16
+"""Smallest slot buffer of an on-demand table (when the budget allows it)."""
+
+# Float64 scratch that one batched vertex-graph Dijkstra call may allocate.
+_SCRATCH_BYTES = 32 * 2**20
+
+
+class GuidanceError(ValueError):
+    """A guidance graph that cannot be used; the message names the source and the fault."""
+
+
+# Guidance graphs ----------------------------------------------------------------------
+
+
+def _valid_edges(map: Map) -> np.ndarray:
+    """``[V, 5]`` bool: which entries of a guidance graph are real edges (waits always)."""
+    return np.concatenate([map.nbr >= 0, np.ones((map.num_vertices, 1), dtype=bool)], axis=1)
+
+
+def uniform(map: Map, cost: float = UNIFORM_COST) -> np.ndarray:
+    """The guidance graph with the same cost on every edge and wait (invalid edges inf)."""
+    cost = float(cost)
+    if not (np.isfinite(cost) and cost > 0):
+        raise GuidanceError(f"uniform guidance: cost must be a finite positive number, got {cost}")
+    w = np.full((map.num_vertices, 5), cost, dtype=np.float64)
+    w[~_valid_edges(map)] = np.inf
+    return w
+
+
+def expert(map: Map) -> np.ndarray:
+    """The crisscross one-way aisle prior, derived from the map layout alone.
+
+    Definition (so that it applies to any map, warehouse or sortation, generated or read
+    from a file):
+
+    - A row *has a horizontal edge* if two horizontally adjacent free cells lie in it.
+      Those rows, counted from the top, prefer E, W, E, W, ... in turn; rows without a
+      horizontal edge are skipped and do not break the alternation.
+    - A column *has a vertical edge* if two vertically adjacent free cells lie in it.
+      Those columns, counted from the left, prefer S, N, S, N, ... in turn.
+    - A horizontal move costs 3 along its row's preferred direction and 7 against it; a
+      vertical move costs 3 along its column's preferred direction and 7 against it.
+      Waiting / rotating costs 5.5. Edges that leave the free cells are ``np.inf``.
+    """
+    rows, cols = map.cells[:, 0], map.cells[:, 1]
+    # An E edge always has its W twin, so "has an E edge" finds the rows with horizontal
+    # edges; the same holds for S / N and columns.
+    row_rank = np.full(map.height, -1, dtype=np.int64)
+    h_rows = np.unique(rows[map.nbr[:, 0] >= 0])
+    row_rank[h_rows] = np.arange(h_rows.size)
+    col_rank = np.full(map.width, -1, dtype=np.int64)
+    v_cols = np.unique(cols[map.nbr[:, 1] >= 0])
+    col_rank[v_cols] = np.arange(v_cols.size)
+
+    # Vertices in a skipped row/column get rank -1; they have no such edges, so the
+    # value chosen there is overwritten by inf below.
+    east = row_rank[rows] % 2 == 0
+    south = col_rank[cols] % 2 == 0
+    w = np.empty((map.num_vertices, 5), dtype=np.float64)
+    w[:, 0] = np.where(east, EXPERT_WITH, EXPERT_AGAINST)
+    w[:, 2] = np.where(east, EXPERT_AGAINST, EXPERT_WITH)
+    w[:, 1] = np.where(south, EXPERT_WITH, EXPERT_AGAINST)
+    w[:, 3] = np.where(south, EXPERT_AGAINST, EXPERT_WITH)
+    w[:, WAIT] = EXPERT_WAIT
+    w[~_valid_edges(map)] = np.inf
+    return w
+
+
+def validate(w: np.ndarray, map: Map, source: str = "guidance graph") -> np.ndarray:
+    """Check a guidance graph against a map and return a float64 copy.
+
+    The array must have shape ``(V, 5)`` and hold finite positive costs on every real edge
+    and wait; entries of edges that leave the map may hold anything and come back as inf.
+    Raises :class:`GuidanceError` naming ``source`` and the first fault.
+    """
+    arr = np.asarray(w)
+    V = map.num_vertices
+    if arr.shape != (V, 5):
+        raise GuidanceError(
+            f"{source}: expected shape ({V}, 5) for map {map.name!r} ({V} vertices), "
+            f"found {arr.shape}"
+        )
+    if arr.dtype.kind not in "iuf":
+        raise GuidanceError(f"{source}: edge costs must be numbers, found dtype {arr.dtype}")
+    arr = arr.astype(np.float64, copy=True)
+    valid = _valid_edges(map)
+    with np.errstate(invalid="ignore"):
+        bad = valid & ~(np.isfinite(arr) & (arr > 0))
+    if bad.any():
+        v, d = (int(x) for x in np.argwhere(bad)[0])
+        row, col = (int(x) for x in map.cells[v])
+        raise GuidanceError(
+            f"{source}: {int(bad.sum())} edge cost(s) are not finite positive numbers; "
+            f"first: vertex {v} at ({row}, {col}) towards {DIRECTION_NAMES[d]} = {arr[v, d]}"
+        )
+    arr[~valid] = np.inf
+    return arr
+
+
+def load(path: str | Path, map: Map) -> np.ndarray:
+    """Read a guidance graph from a ``.npy`` file and :func:`validate` it against ``map``."""
+    path = Path(path)
+    if not path.is_file():
+        raise GuidanceError(f"{path}: guidance file not found")
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as err:
+        raise GuidanceError(f"{path}: not a readable .npy array ({err})") from None
+    if isinstance(arr, np.lib.npyio.NpzFile):
+        arr.close()
+        raise GuidanceError(f"{path}: is an .npz archive, expected a single .npy array")
+    return validate(arr, map, source=str(path))
+
+
+def save(path: str | Path, w: np.ndarray) -> None:
+    """Write a guidance graph as ``.npy``, atomically (a reader never sees half a file)."""
+    path = Path(path)
+    _atomic_save(path, np.asarray(w, dtype=np.float64))
+
+
+def resolve(spec: str, map: Map, base_dir: str | Path | None = None) -> np.ndarray:
+    """A guidance graph from a scenario string: ``"uniform"``, ``"expert"`` or a .npy path.
+
+    Relative paths are taken relative to ``base_dir`` (the scenario file's folder) when
+    given, else to the working directory.
+    """
+    if spec == "uniform":
+        return uniform(map)
+    if spec == "expert":
+        return expert(map)
+    path = Path(spec)
+    if path.suffix != ".npy":
+        raise GuidanceError(
+            f"unknown guidance {spec!r}: expected 'uniform', 'expert' or a path to a .npy file"
+        )
+    if base_dir is not None and not path.is_absolute():
+        path = Path(base_dir) / path
+    return load(path, map)
+
+
+def cost_digest(w: np.ndarray) -> str:
+    """A short content hash of a guidance graph (cache keys, run metadata)."""
+    arr = np.ascontiguousarray(w, dtype=np.float64)
+    h = hashlib.sha256(arr.tobytes())
+    h.update(str(arr.shape).encode())
+    return h.hexdigest()[:16]
+
+
+# Search graphs ------------------------------------------------------------------------
+
+
+def reversed_state_graph(map: Map, w: np.ndarray | None, unit_cost: bool = False) -> sp.csr_matrix:
+    """The reversed rotation state graph as CSR ``[4V, 4V]`` (entry ``[t, s]`` = cost s->t).
+
+    ``w`` must be validated already; it is ignored (and may be None) when ``unit_cost``.
+    """
+    V = map.num_vertices
+    nbr = map.nbr.astype(np.int64)
+    v = np.repeat(np.arange(V, dtype=np.int64), 4)
+    o = np.tile(np.arange(4, dtype=np.int64), V)
+    s = 4 * v + o
+    ahead = nbr[v, o]
+    ok = ahead >= 0
+    if unit_cost:
+        fw_cost = np.ones(int(ok.sum()))
+        turn_cost = np.ones(s.size)
+    else:
+        assert w is not None
+        fw_cost = w[v[ok], o[ok]]
+        turn_cost = w[v, WAIT]
+    src = np.concatenate([s[ok], s, s])
+    dst = np.concatenate([4 * ahead[ok] + o[ok], 4 * v + (o + 1) % 4, 4 * v + (o + 3) % 4])
+    cost = np.concatenate([fw_cost, turn_cost, turn_cost])
+    # Every (src, dst) pair is distinct, so the COO -> CSR conversion sums nothing.
+    return sp.csr_matrix((cost, (dst, src)), shape=(4 * V, 4 * V))
+
+
+def reversed_vertex_graph(map: Map, w: np.ndarray | None, unit_cost: bool = False) -> sp.csr_matrix:
+    """The reversed vertex graph (no rotations) as CSR ``[V, V]`` (entry ``[u, v]`` = v->u)."""
+    V = map.num_vertices
+    v, d = np.nonzero(map.nbr >= 0)
+    u = map.nbr[v, d].astype(np.int64)
+    if unit_cost:
+        cost = np.ones(v.size)
+    else:
+        assert w is not None
+        cost = w[v, d]
+    return sp.csr_matrix((cost, (u, v)), shape=(V, V))
+
+
+# Heuristic tables ---------------------------------------------------------------------
+
+
+class HeuristicTable:
+    """Cost-to-go tables ``h[g][s]`` (float32) for goal vertices g, as the planners use them.
+
+    ``rotations`` picks the state graph (``S = 4V`` states ``s = 4*v + o``) or the vertex
+    graph (``S = V``). ``unit_cost=True`` counts every action as 1, giving ``dist(s, g)``
+    in timesteps regardless of ``w`` (``w`` may then be None).
+
+    If the full ``[V, S]`` table fits ``budget_bytes`` every goal is computed at
+    construction (and, with ``cache_dir``, saved to / loaded from a .npy named by map
+    digest, cost digest, ``rotations`` and ``unit_cost``). Otherwise goals are computed on
+    demand into a slot buffer with least-recently-used eviction.
+
+    Attributes: ``map``, ``rotations``, ``unit_cost``, ``num_states`` (S),
+    ``build_seconds`` (cumulative time spent computing tables, not loading them),
+    ``computed_goals`` (cumulative number of goals computed), ``from_cache`` (the full
+    table was read from ``cache_dir``).
+    """
+
+    def __init__(
+        self,
+        map: Map,
+        w: np.ndarray | None,
+        rotations: bool,
+        budget_bytes: int = DEFAULT_BUDGET_BYTES,
+        cache_dir: str | Path | None = None,
+        unit_cost: bool = False,
+    ) -> None:
+        self.map = map
+        self.rotations = bool(rotations)
+        self.unit_cost = bool(unit_cost)
+        V = map.num_vertices
+        self.num_states = 4 * V if self.rotations else V
+        self.build_seconds = 0.0
+        self.computed_goals = 0
+        self.from_cache = False
+
+        if self.unit_cost:
+            self._w = None
+            cost_key = "unit"
+        else:
+            if w is None:
+                raise GuidanceError("HeuristicTable: a guidance graph w is needed unless unit_cost")
+            self._w = validate(w, map)
+            cost_key = cost_digest(self._w)
+        build = reversed_state_graph if self.rotations else reversed_vertex_graph
+        self._graph = build(map, self._w, self.unit_cost)
+
+        row_bytes = self.num_states * 4
+        self._all_goals = V * row_bytes <= budget_bytes
+        if self._all_goals:
+            self._table = self._full_table(cache_dir, cost_key)
+        else:
+            self._budget_rows = int(budget_bytes // row_bytes)
+            self._slot_of_goal = np.full(V, -1, dtype=np.int64)
+            self._goal_of_slot = np.zeros(0, dtype=np.int64)
+            self._last_used = np.zeros(0, dtype=np.int64)
+            self._buffer = np.zeros((0, self.num_states), dtype=np.float32)
+            self._tick = 0
+            self._grow(max(1, min(MIN_SLOTS, self._budget_rows)))
+
+    # Public interface -------------------------------------------------------------------
+    @property
+    def all_goals(self) -> bool:
+        """True when the whole ``[V, S]`` table is held (computed at construction)."""
+        return self._all_goals
+
+    @property
+    def capacity(self) -> int:
+        """How many goals' rows are held (V in all-goals mode)."""
+        return self.map.num_vertices if self._all_goals else int(self._buffer.shape[0])
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the table or slot buffer."""
+        return int((self._table if self._all_goals else self._buffer).nbytes)
+
+    def rows(self, goals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tables for the given goal vertices, in the form the numba planners take.
+
+        Returns ``(table, row_of_agent)``: ``table`` is a C-contiguous float32 ``[R, S]``
+        array and ``table[row_of_agent[i]]`` (int64) is ``h[goals[i]]``. In all-goals mode
+        ``table`` is the full table and ``row_of_agent`` equals ``goals``. In on-demand
+        mode ``table`` is the slot buffer; it is only valid until the next call to
+        :meth:`rows` or :meth:`lookup` (slots get reused, the buffer may be reallocated).
+        Do not write into ``table``.
+        """
+        goals = self._check_goals(goals)
+        if self._all_goals:
+            return self._table, goals
+        slots = self._make_resident(goals)  # may reallocate the buffer: read it after
+        return self._buffer, slots
+
+    def lookup(self, goal: int) -> np.ndarray:
+        """``h[goal]`` as a read-only float32 array of shape ``[S]`` that stays valid."""
+        goals = self._check_goals(np.array([goal]))
+        if self._all_goals:
+            row = self._table[int(goals[0])].view()
+        else:
+            row = self._buffer[int(self._make_resident(goals)[0])].copy()
+        row.setflags(write=False)
+        return row
+
+    # All-goals mode ---------------------------------------------------------------------
+    def _full_table(self, cache_dir: str | Path | None, cost_key: str) -> np.ndarray:
+        V, S = self.map.num_vertices, self.num_states
+        path = None
+        if cache_dir is not None:
+            name = (
+                f"heuristic_{self.map.digest()}_{cost_key}_"
+                f"{'rot' if self.rotations else 'norot'}_{'unit' if self.unit_cost else 'w'}.npy"
+            )
+            path = Path(cache_dir) / name
+            table = _try_load(path, (V, S))
+            if table is not None:
+                self.from_cache = True
+                return table
+        table = np.empty((V, S), dtype=np.float32)
+        self._compute(np.arange(V, dtype=np.int64), table)
+        if path is not None:
+            try:
+                _atomic_save(path, table)
+            except OSError as err:
+                # A cache that cannot be written costs time later, not correctness now.
+                warnings.warn(f"{path}: cannot write heuristic cache ({err})", stacklevel=3)
+        return table
+
+    # On-demand mode ---------------------------------------------------------------------
+    def _make_resident(self, goals: np.ndarray) -> np.ndarray:
+        """Ensure every goal has a slot holding its table; return the slot of each."""
+        uniq = np.unique(goals)
+        # 2x slack keeps recently used goals (e.g. alternating endpoints) across calls, but
+        # never beyond the budget unless the call itself needs more rows than it allows.
+        want = min(max(MIN_SLOTS, 2 * goals.size), max(1, self._budget_rows))
+        want = max(want, uniq.size)
+        if want > self._buffer.shape[0]:
+            self._grow(want)
+
+        self._tick += 1
+        slots = self._slot_of_goal[uniq]
+        self._last_used[slots[slots >= 0]] = self._tick
+        missing = uniq[slots < 0]
+        if missing.size:
+            take = np.flatnonzero(self._goal_of_slot < 0)[: missing.size]
+            if take.size < missing.size:
+                # Evict the least recently used goals that this call does not ask for.
+                held = np.flatnonzero((self._goal_of_slot >= 0) & (self._last_used < self._tick))
+                order = held[np.argsort(self._last_used[held], kind="stable")]
+                evict = order[: missing.size - take.size]
+                self._slot_of_goal[self._goal_of_slot[evict]] = -1
+                self._goal_of_slot[evict] = -1
+                take = np.concatenate([take, evict])
+            rows = np.empty((missing.size, self.num_states), dtype=np.float32)
+            self._compute(missing, rows)
+            self._buffer[take] = rows
+            self._goal_of_slot[take] = missing
+            self._slot_of_goal[missing] = take
+            self._last_used[take] = self._tick
+        return self._slot_of_goal[goals]
+
+    def _grow(self, capacity: int) -> None:
+        old = self._buffer.shape[0]
+        buffer = np.empty((capacity, self.num_states), dtype=np.float32)
+        buffer[:old] = self._buffer
+        self._buffer = buffer
+        self._goal_of_slot = np.concatenate(
+            [self._goal_of_slot, np.full(capacity - old, -1, dtype=np.int64)]
+        )
+        self._last_used = np.concatenate(
+            [self._last_used, np.zeros(capacity - old, dtype=np.int64)]
+        )
+
+    # Search -----------------------------------------------------------------------------
+    def _compute(self, goals: np.ndarray, out: np.ndarray) -> None:
+        """Fill ``out[i]`` with ``h[goals[i]]`` by Dijkstra on the reversed graph."""
+        start = time.perf_counter()
+        if self.rotations:
+            # One multi-source search per goal from its four states (min_only gives one
+            # [S] row). Batching goals through virtual source nodes measured no faster
+            # (warehouse_small, all goals: 0.55-0.79 s vs 0.59 s) and needs more scratch.
+            offsets = np.arange(4, dtype=np.int64)
+            for i, g in enumerate(goals):
+                out[i] = dijkstra(
+                    self._graph, directed=True, indices=4 * int(g) + offsets, min_only=True
+                )
+        else:
+            # Single-source searches batch into one call; chunk to bound float64 scratch.
+            chunk = max(1, _SCRATCH_BYTES // (8 * self.num_states))
+            for a in range(0, goals.size, chunk):
+                part = goals[a : a + chunk]
+                out[a : a + part.size] = dijkstra(self._graph, directed=True, indices=part)
+        self.build_seconds += time.perf_counter() - start
+        self.computed_goals += int(goals.size)
+
+    def _check_goals(self, goals: np.ndarray) -> np.ndarray:
+        arr = np.asarray(goals)
+        if arr.ndim != 1 or (arr.size and arr.dtype.kind not in "iu"):
+            raise ValueError(f"goals must be a 1-D integer array, got {arr.dtype} {arr.shape}")
+        arr = arr.astype(np.int64, copy=True)
+        V = self.map.num_vertices
+        if arr.size and (arr.min() < 0 or arr.max() >= V):
+            raise IndexError(f"goal vertex out of range [0, {V}): {arr.min()}..{arr.max()}")
+        return arr
+
+
+def _try_load(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
+    """A cached table, or None if absent or unusable (then it is recomputed and replaced)."""
+    if not path.is_file():
+        return None
+    try:
+        table = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError):
+        return None
+    if not isinstance(table, np.ndarray) or table.shape != shape or table.dtype != np.float32:
+        return None
+    return np.ascontiguousarray(table)
+
+
+def _atomic_save(path: Path, array: np.ndarray) -> None:
+    """np.save to a temporary file beside ``path``, then rename it into place."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.save(f, array)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

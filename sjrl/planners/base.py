@@ -1,0 +1,61 @@
+"""The planner interface and the state every planner keeps between timesteps."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sjrl.guidance import HeuristicTable
+from sjrl.planners.common import candidate_order, update_priorities
+from sjrl.world import World
+
+
+class Planner:
+    """``plan(world) -> actions[N]`` for one timestep.
+
+    Planners keep PIBT priorities between calls; they draw tie-breaking noise from their
+    own generator, seeded like the world, so runs are reproducible. ``proposals`` is the
+    hook for learned policies: a preferred next vertex per agent (-1 for none), tried
+    before the heuristic order.
+    """
+
+    name = "planner"
+    #: the models this planner is correct for
+    models: tuple[str, ...] = ()
+
+    def __init__(self, world: World, heuristic: HeuristicTable, guidance: np.ndarray, seed=0):
+        if world.model.name not in self.models:
+            raise ValueError(
+                f"planner {self.name} does not support model {world.model.name} "
+                f"(models: {', '.join(self.models)})"
+            )
+        self.heuristic = heuristic
+        self.guidance = guidance
+        self.rng = np.random.default_rng([seed, 0x5EED])
+        n = world.num_agents
+        # Unique fractional tie-breakers, as in PIBT.
+        self.priority = self.rng.permutation(n) / n
+        self.rotates = world.model.rotates
+
+    def plan(self, world: World, proposals: np.ndarray | None = None) -> np.ndarray:
+        raise NotImplementedError
+
+    def _advance_priorities(self, world: World) -> np.ndarray:
+        """Update priorities for this timestep; agents in decreasing priority order."""
+        update_priorities(self.priority, world.just_finished)
+        return np.argsort(-self.priority, kind="stable")
+
+    def _candidates(self, world: World, proposals: np.ndarray | None) -> np.ndarray:
+        """Candidate vertices per agent, best first (see ``candidate_order``)."""
+        table, row = self.heuristic.rows(world.goal)
+        noise = self.rng.random((world.num_agents, 5)) * 1e-3
+        return candidate_order(
+            world.pos,
+            world.ori,
+            world.map.nbr,
+            self.guidance,
+            table,
+            row,
+            self.rotates,
+            noise,
+            proposals,
+        )

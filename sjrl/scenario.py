@@ -1,0 +1,649 @@
+"""Scenario files: TOML, one table per concern, turned into frozen, validated dataclasses.
+
+A scenario says which map, how many agents, which model and planner, how long and with
+which seeds to run, and where to write results. ``docs/scenarios.md`` documents every key.
+
+Every problem is a :class:`ScenarioError` whose one-line message names the file, the
+table and the key, e.g. ``scenarios/x.toml: [agents] count: must be a positive integer,
+got -3``. Paths inside a scenario resolve relative to the scenario file; paths given as
+command-line overrides resolve relative to the working directory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import numbers
+import re
+import tomllib
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+MODELS = ("r2", "rotation", "robust", "standard")
+
+# Planner name -> the models it can plan for. The first planner listed for a model is
+# that model's default planner.
+PLANNERS: dict[str, tuple[str, ...]] = {
+    "causal_pibt": ("r2", "robust"),
+    "nvcs": ("r2", "robust"),
+    "nacs": ("r2", "robust"),
+    "pibt": ("standard", "rotation"),
+}
+
+DEFAULT_MODEL = "r2"
+DEFAULT_STEPS = 512
+TASKS_UNIFORM = "uniform"
+GUIDANCE_NAMED = ("uniform", "expert")
+EXECUTION_MODES = ("grid",)
+
+# Keys per table, in documentation order (also the order of "valid: ..." hints).
+TABLES: dict[str, tuple[str, ...]] = {
+    "map": ("file", "generator"),
+    "agents": ("count", "tasks"),
+    "model": ("name",),
+    "planner": ("name", "guidance", "checkpoint"),
+    "run": ("steps", "seeds", "jobs"),
+    "execution": ("mode",),
+    "output": ("trace", "json", "heatmap"),
+}
+# Tables and keys that later issues will add; naming them gets "not supported yet"
+# rather than "unknown", so a user knows the spelling is right.
+RESERVED_TABLES = ("robot", "disturbance", "train")
+RESERVED_KEYS = {"execution": ("lead",)}
+PHYSICS_MODES = ("physics", "adg", "timed")
+
+_GENERATOR_RE = re.compile(
+    r"[A-Za-z_][A-Za-z0-9_]*(:[A-Za-z_][A-Za-z0-9_]*=[^,=:\s]+(,[A-Za-z_][A-Za-z0-9_]*=[^,=:\s]+)*)?"
+)
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used. ``str()`` is one line naming file, table and key.
+
+    ``source`` is the scenario file (None for dict scenarios), ``table`` and ``key`` the
+    place (None where not applicable), ``reason`` the bare complaint without a location.
+    """
+
+    def __init__(
+        self,
+        reason: str,
+        *,
+        table: str | None = None,
+        key: str | None = None,
+        source: str | None = None,
+        where: str | None = None,
+    ) -> None:
+        self.reason = reason
+        self.table = table
+        self.key = key
+        self.source = source
+        # `where` overrides the "[table] key" location (a command-line flag, or "" when
+        # the reason already says where, as in "unknown key 'x' in [run]").
+        if where is None:
+            where = f"[{table}] {key}" if table and key else f"[{table}]" if table else ""
+        self.where = where
+        super().__init__(self._text())
+
+    def _text(self) -> str:
+        parts = [p for p in (self.source, self.where) if p]
+        return ": ".join([*parts, self.reason])
+
+    def __str__(self) -> str:
+        return self._text()
+
+    def located(self, source: str | Path | None) -> ScenarioError:
+        """The same error, attributed to a scenario file."""
+        return ScenarioError(
+            self.reason,
+            table=self.table,
+            key=self.key,
+            source=None if source is None else str(source),
+            where=self.where,
+        )
+
+
+# Value checks --------------------------------------------------------------------------
+def _show(value: Any) -> str:
+    """A value as the user wrote it in TOML, for 'got ...' in messages."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, Mapping):
+        return "a table"
+    return repr(value)
+
+
+def _positive_int(value: Any, table: str, key: str) -> int:
+    # bool is an int subclass in Python, but `count = true` is a mistake, not 1.
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise ScenarioError(f"must be a positive integer, got {_show(value)}", table=table, key=key)
+    return value
+
+
+def _string(value: Any, table: str, key: str) -> str:
+    if not isinstance(value, str):
+        raise ScenarioError(f"must be a string, got {_show(value)}", table=table, key=key)
+    return value
+
+
+def _choice(value: Any, choices: Sequence[str], table: str, key: str) -> str:
+    value = _string(value, table, key)
+    if value not in choices:
+        raise ScenarioError(
+            f"must be one of {', '.join(choices)}, got {_show(value)}", table=table, key=key
+        )
+    return value
+
+
+def _existing_file(path: Path, table: str, key: str, what: str = "file") -> None:
+    if not path.is_file():
+        state = "is a directory" if path.is_dir() else "not found"
+        raise ScenarioError(f"{what} {state}: {path}", table=table, key=key)
+
+
+def _seeds(value: Any, table: str = "run", key: str = "seeds") -> tuple[int, ...]:
+    """An int n means seeds 0..n-1; a list gives the seeds themselves."""
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        value = int(value)
+        if value <= 0:
+            raise ScenarioError(
+                f"a number of seeds must be positive, got {value}", table=table, key=key
+            )
+        return tuple(range(value))
+    if isinstance(value, str | bytes | Mapping) or not isinstance(value, Iterable):
+        raise ScenarioError(
+            f"must be a list of non-negative integers or a positive integer, got {_show(value)}",
+            table=table,
+            key=key,
+        )
+    seeds = tuple(value)
+    if not seeds:
+        raise ScenarioError("must not be empty", table=table, key=key)
+    for seed in seeds:
+        # numbers.Integral lets numpy integers through from code; bool is never a seed.
+        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+            raise ScenarioError(
+                f"every seed must be a non-negative integer, got {_show(seed)}",
+                table=table,
+                key=key,
+            )
+    seeds = tuple(int(seed) for seed in seeds)
+    repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+    if repeated:
+        raise ScenarioError(
+            f"seeds must be distinct, {', '.join(map(str, repeated))} repeated",
+            table=table,
+            key=key,
+        )
+    return seeds
+
+
+def _generator(value: Any, table: str = "map", key: str = "generator") -> str:
+    value = _string(value, table, key)
+    # Only the shape is checked here; the map loader knows the generator names and
+    # their parameters and reports those itself.
+    if not _GENERATOR_RE.fullmatch(value):
+        raise ScenarioError(
+            f"malformed generator spec {_show(value)}; expected NAME or NAME:key=value,...",
+            table=table,
+            key=key,
+        )
+    return value
+
+
+# The tables ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class MapSpec:
+    """Where the map comes from: exactly one of a Moving-AI ``.map`` file or a generator."""
+
+    file: Path | None = None
+    generator: str | None = None
+
+    def __post_init__(self) -> None:
+        if (self.file is None) == (self.generator is None):
+            found = "both" if self.file is not None else "neither"
+            raise ScenarioError(
+                f"give exactly one of 'file' or 'generator', got {found}",
+                table="map",
+                key="file/generator",
+            )
+        if self.file is not None:
+            if not isinstance(self.file, Path):
+                raise ScenarioError(
+                    f"must be a path, got {_show(self.file)}", table="map", key="file"
+                )
+            _existing_file(self.file, "map", "file", "map file")
+        else:
+            _generator(self.generator)
+
+    def spec(self) -> str:
+        """The string for the map loader: the resolved file path or the generator spec."""
+        return str(self.file) if self.file is not None else str(self.generator)
+
+
+@dataclass(frozen=True)
+class AgentsSpec:
+    """How many agents, and where their lifelong goals come from."""
+
+    count: int
+    # "uniform" (the seeded uniform stream) or the resolved path of a task file.
+    tasks: str | Path = TASKS_UNIFORM
+
+    def __post_init__(self) -> None:
+        _positive_int(self.count, "agents", "count")
+        if isinstance(self.tasks, Path):
+            _existing_file(self.tasks, "agents", "tasks", "task file")
+        elif self.tasks != TASKS_UNIFORM:
+            raise ScenarioError(
+                f'must be "uniform" or a path to a task file, got {_show(self.tasks)}',
+                table="agents",
+                key="tasks",
+            )
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """The planner, its guidance graph and (for learned planners) its checkpoint."""
+
+    name: str = "causal_pibt"
+    # "uniform", "expert" or the resolved path of a .npy array w[V, 5].
+    guidance: str | Path = "uniform"
+    checkpoint: Path | None = None
+
+    def __post_init__(self) -> None:
+        _choice(self.name, tuple(PLANNERS), "planner", "name")
+        if isinstance(self.guidance, Path):
+            if self.guidance.suffix != ".npy":
+                raise ScenarioError(
+                    f"a guidance file must be a .npy array, got {self.guidance}",
+                    table="planner",
+                    key="guidance",
+                )
+            _existing_file(self.guidance, "planner", "guidance", "guidance file")
+        elif self.guidance not in GUIDANCE_NAMED:
+            raise ScenarioError(
+                f'must be "uniform", "expert" or a path to a .npy file, got {_show(self.guidance)}',
+                table="planner",
+                key="guidance",
+            )
+        if self.checkpoint is not None:
+            _existing_file(self.checkpoint, "planner", "checkpoint", "checkpoint")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """How long to run, with which seeds (one run per seed), on how many processes."""
+
+    steps: int = DEFAULT_STEPS
+    seeds: tuple[int, ...] = (0,)
+    jobs: int = 1
+
+    def __post_init__(self) -> None:
+        _positive_int(self.steps, "run", "steps")
+        object.__setattr__(self, "seeds", _seeds(self.seeds))
+        _positive_int(self.jobs, "run", "jobs")
+
+
+@dataclass(frozen=True)
+class ExecutionSpec:
+    """How plans are executed: on the grid (physics execution comes later)."""
+
+    mode: str = "grid"
+
+    def __post_init__(self) -> None:
+        if self.mode in PHYSICS_MODES:
+            raise ScenarioError(
+                "physics execution is not available yet", table="execution", key="mode"
+            )
+        _choice(self.mode, EXECUTION_MODES, "execution", "mode")
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    """Files to write; None means do not write it. Paths are already resolved."""
+
+    trace: Path | None = None
+    json: Path | None = None
+    heatmap: Path | None = None
+
+    def __post_init__(self) -> None:
+        for key in TABLES["output"]:
+            value = getattr(self, key)
+            if value is not None and not isinstance(value, Path):
+                raise ScenarioError(f"must be a path, got {_show(value)}", table="output", key=key)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole scenario. Build it with :func:`load_scenario` or :func:`parse_scenario`."""
+
+    map: MapSpec
+    agents: AgentsSpec
+    model: str = DEFAULT_MODEL
+    planner: PlannerSpec = dataclasses.field(default_factory=PlannerSpec)
+    run: RunSpec = dataclasses.field(default_factory=RunSpec)
+    execution: ExecutionSpec = dataclasses.field(default_factory=ExecutionSpec)
+    output: OutputSpec = dataclasses.field(default_factory=OutputSpec)
+    path: Path | None = None  # the scenario file, None for dict scenarios
+    name: str = "inline"  # the file stem; names runs in outputs
+
+    def __post_init__(self) -> None:
+        _choice(self.model, MODELS, "model", "name")
+        allowed = PLANNERS[self.planner.name]
+        if self.model not in allowed:
+            raise ScenarioError(
+                f"{self.planner.name} needs model {' or '.join(allowed)}, got model "
+                f"{_show(self.model)}",
+                table="planner",
+                key="name",
+            )
+        if not isinstance(self.name, str) or not self.name:
+            raise ScenarioError("a scenario name must be a non-empty string")
+
+    def with_overrides(
+        self,
+        agents: int | None = None,
+        seeds: int | Sequence[int] | None = None,
+        steps: int | None = None,
+        map: str | None = None,  # the flag is called --map
+        model: str | None = None,
+        planner: str | None = None,
+        guidance: str | None = None,
+        jobs: int | None = None,
+        trace: str | Path | None = None,
+        json: str | Path | None = None,
+        heatmap: str | Path | None = None,
+    ) -> Scenario:
+        """A copy with command-line flags applied (None keeps the scenario's value).
+
+        Paths here resolve relative to the working directory, as a shell user expects.
+        ``map`` is a file if it ends in ``.map`` or names an existing file, else a
+        generator spec. ``seeds`` is an int n (seeds 0..n-1) or a list of seeds. An empty
+        string for an output disables that output. ``--model`` without ``--planner``
+        switches a planner that was the old model's default to the new model's default.
+        Errors name the flag: ``--agents: must be a positive integer, got -3``.
+        """
+        flags = {
+            "agents": agents,
+            "seeds": seeds,
+            "steps": steps,
+            "map": map,
+            "model": model,
+            "planner": planner,
+            "guidance": guidance,
+            "jobs": jobs,
+            "trace": trace,
+            "json": json,
+            "heatmap": heatmap,
+        }
+        given = {flag for flag, value in flags.items() if value is not None}
+        if not given:
+            return self
+        # Which flag to blame for an error raised at [table] key.
+        blame = {
+            ("agents", "count"): "agents",
+            ("run", "seeds"): "seeds",
+            ("run", "steps"): "steps",
+            ("run", "jobs"): "jobs",
+            ("model", "name"): "model",
+            ("planner", "name"): "planner",
+            ("planner", "guidance"): "guidance",
+            ("output", "trace"): "trace",
+            ("output", "json"): "json",
+            ("output", "heatmap"): "heatmap",
+        }
+        try:
+            return self._apply(flags)
+        except ScenarioError as err:
+            flag = blame.get((err.table, err.key), "map" if err.table == "map" else None)
+            if (err.table, err.key) == ("planner", "name") and flag not in given:
+                flag = "model"  # a planner/model clash that --model caused
+            if flag not in given:
+                raise err.located(self.path) from None
+            hint = ""
+            if flag == "model" and err.table == "planner":
+                hint = f"; pass --planner {_default_planner(model)} too"
+            raise ScenarioError(
+                err.reason + hint, table=err.table, key=err.key, where=f"--{flag}"
+            ) from None
+
+    def _apply(self, flags: dict[str, Any]) -> Scenario:
+        new_map = self.map if flags["map"] is None else _map_from_flag(flags["map"])
+        new_agents = self.agents
+        if flags["agents"] is not None:
+            new_agents = dataclasses.replace(self.agents, count=flags["agents"])
+        new_model = self.model if flags["model"] is None else flags["model"]
+        planner_name = self.planner.name
+        if flags["planner"] is not None:
+            planner_name = flags["planner"]
+        elif (
+            flags["model"] is not None
+            and new_model in MODELS
+            and new_model not in PLANNERS[planner_name]
+            and planner_name == _default_planner(self.model)
+        ):
+            planner_name = _default_planner(new_model)
+        guidance: str | Path = self.planner.guidance
+        if flags["guidance"] is not None:
+            guidance = _guidance_value(flags["guidance"], Path("."))
+        new_planner = dataclasses.replace(self.planner, name=planner_name, guidance=guidance)
+        run_changes = {k: flags[k] for k in ("steps", "seeds", "jobs") if flags[k] is not None}
+        new_run = dataclasses.replace(self.run, **run_changes)
+        out_changes = {
+            k: (Path(flags[k]) if str(flags[k]) else None)
+            for k in TABLES["output"]
+            if flags[k] is not None
+        }
+        new_output = dataclasses.replace(self.output, **out_changes)
+        return dataclasses.replace(
+            self,
+            map=new_map,
+            agents=new_agents,
+            model=new_model,
+            planner=new_planner,
+            run=new_run,
+            output=new_output,
+        )
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """The scenario as TOML-shaped data with resolved paths (for run summaries).
+
+        ``parse_scenario(s.to_dict(), s.path, Path("."))`` gives back an equal scenario.
+        """
+
+        def text(value: Path | str | None) -> str:
+            return "" if value is None else str(value)
+
+        map_table = (
+            {"file": str(self.map.file)}
+            if self.map.file is not None
+            else {"generator": self.map.generator}
+        )
+        return {
+            "map": map_table,
+            "agents": {"count": self.agents.count, "tasks": text(self.agents.tasks)},
+            "model": {"name": self.model},
+            "planner": {
+                "name": self.planner.name,
+                "guidance": text(self.planner.guidance),
+                "checkpoint": text(self.planner.checkpoint),
+            },
+            "run": {"steps": self.run.steps, "seeds": list(self.run.seeds), "jobs": self.run.jobs},
+            "execution": {"mode": self.execution.mode},
+            "output": {k: text(getattr(self.output, k)) for k in TABLES["output"]},
+        }
+
+
+def _default_planner(model: str | None) -> str:
+    return next((p for p, models in PLANNERS.items() if model in models), "causal_pibt")
+
+
+def _guidance_value(value: Any, base_dir: Path) -> str | Path:
+    value = _string(value, "planner", "guidance")
+    if value in GUIDANCE_NAMED:
+        return value
+    if not value:
+        raise ScenarioError(
+            'must be "uniform", "expert" or a path to a .npy file, got ""',
+            table="planner",
+            key="guidance",
+        )
+    return base_dir / value
+
+
+def _map_from_flag(value: Any) -> MapSpec:
+    value = _string(value, "map", "file/generator")
+    if value.endswith(".map") or Path(value).is_file():
+        return MapSpec(file=Path(value))
+    if not _GENERATOR_RE.fullmatch(value):
+        raise ScenarioError(
+            f"{_show(value)} is neither an existing file nor a generator spec "
+            "(NAME or NAME:key=value,...)",
+            table="map",
+            key="file/generator",
+        )
+    return MapSpec(generator=value)
+
+
+# Reading -------------------------------------------------------------------------------
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a TOML scenario file. Raises :class:`ScenarioError`."""
+    path = Path(path)
+    if not path.exists():
+        raise ScenarioError(f"scenario file not found: {path}")
+    try:
+        with path.open("rb") as f:
+            data = tomllib.load(f)
+    except tomllib.TOMLDecodeError as err:
+        reason = " ".join(str(err).split())
+        raise ScenarioError(f"invalid TOML: {reason}", source=str(path)) from None
+    except UnicodeDecodeError as err:
+        raise ScenarioError(
+            f"not UTF-8 text (byte {err.start}): TOML files must be UTF-8", source=str(path)
+        ) from None
+    except OSError as err:
+        raise ScenarioError(f"cannot read scenario file {path}: {err.strerror}") from None
+    return parse_scenario(data, path, path.parent)
+
+
+def parse_scenario(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenario:
+    """Validate TOML-shaped data; relative paths resolve against ``base_dir``.
+
+    ``path`` is the scenario file the data came from (named in errors; its stem names
+    the scenario), or None for data built in code.
+    """
+    try:
+        return _parse(data, path, Path(base_dir))
+    except ScenarioError as err:
+        raise err.located(path) from None
+
+
+def _parse(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenario:
+    tables = _tables(data)
+
+    def get(table: str, key: str, default: Any) -> Any:
+        return tables[table].get(key, default)
+
+    def optional_path(table: str, key: str) -> Path | None:
+        value = _string(get(table, key, ""), table, key)
+        return base_dir / value if value else None
+
+    m = tables["map"]
+    if ("file" in m) == ("generator" in m):
+        found = "both" if "file" in m else "neither"
+        raise ScenarioError(
+            f"give exactly one of 'file' or 'generator', got {found}",
+            table="map",
+            key="file/generator",
+        )
+    if "file" in m:
+        file = _string(m["file"], "map", "file")
+        if not file:
+            raise ScenarioError("must not be empty", table="map", key="file")
+        map_spec = MapSpec(file=base_dir / file)
+    else:
+        map_spec = MapSpec(generator=_generator(m["generator"]))
+
+    if "count" not in tables["agents"]:
+        raise ScenarioError("required key is missing", table="agents", key="count")
+    tasks: str | Path = _string(get("agents", "tasks", TASKS_UNIFORM), "agents", "tasks")
+    if tasks != TASKS_UNIFORM:
+        if not tasks:
+            raise ScenarioError(
+                'must be "uniform" or a path to a task file, got ""', table="agents", key="tasks"
+            )
+        tasks = base_dir / tasks
+    agents = AgentsSpec(count=get("agents", "count", None), tasks=tasks)
+
+    model = _choice(get("model", "name", DEFAULT_MODEL), MODELS, "model", "name")
+    planner = PlannerSpec(
+        name=_string(get("planner", "name", _default_planner(model)), "planner", "name"),
+        guidance=_guidance_value(get("planner", "guidance", "uniform"), base_dir),
+        checkpoint=optional_path("planner", "checkpoint"),
+    )
+    run = RunSpec(
+        steps=get("run", "steps", DEFAULT_STEPS),
+        seeds=_seeds(get("run", "seeds", [0])),
+        jobs=get("run", "jobs", 1),
+    )
+    execution = ExecutionSpec(mode=_string(get("execution", "mode", "grid"), "execution", "mode"))
+    output = OutputSpec(**{k: optional_path("output", k) for k in TABLES["output"]})
+    return Scenario(
+        map=map_spec,
+        agents=agents,
+        model=model,
+        planner=planner,
+        run=run,
+        execution=execution,
+        output=output,
+        path=path,
+        name=path.stem if path is not None else "inline",
+    )
+
+
+def _tables(data: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
+    """Check table and key names; every known table is present (empty if not given)."""
+    if not isinstance(data, Mapping):
+        raise ScenarioError(f"a scenario must be a table of tables, got {_show(data)}")
+    tables: dict[str, Mapping[str, Any]] = {name: {} for name in TABLES}
+    for name, table in data.items():
+        if name in RESERVED_TABLES:
+            raise ScenarioError(f"[{name}] is not supported yet", table=name, where="")
+        if name not in TABLES:
+            kind = "table" if isinstance(table, Mapping) else "top-level key"
+            raise ScenarioError(
+                f"unknown {kind} {f'[{name}]' if kind == 'table' else repr(name)} "
+                f"(valid tables: {', '.join(TABLES)})",
+                table=name,
+                where="",
+            )
+        if not isinstance(table, Mapping):
+            raise ScenarioError(
+                f"'{name}' must be a table [{name}], got {_show(table)}", table=name, where=""
+            )
+        for key in table:
+            if key in RESERVED_KEYS.get(name, ()):
+                raise ScenarioError("physics execution is not available yet", table=name, key=key)
+            if key not in TABLES[name]:
+                raise ScenarioError(
+                    f"unknown key '{key}' in [{name}] (valid: {', '.join(TABLES[name])})",
+                    table=name,
+                    key=key,
+                    where="",
+                )
+        tables[name] = table
+    return tables
+
+
+def check_agents_fit(scenario: Scenario, num_vertices: int) -> None:
+    """ScenarioError unless the map (with ``num_vertices`` free cells) holds every agent."""
+    count = scenario.agents.count
+    if count > num_vertices:
+        raise ScenarioError(
+            f"{count} agents do not fit on a map with {num_vertices} free cells",
+            table="agents",
+            key="count",
+            source=None if scenario.path is None else str(scenario.path),
+        )

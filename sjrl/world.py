@@ -1,0 +1,175 @@
+"""The lifelong simulator: agent state arrays, legal steps, goal bookkeeping, counters.
+
+Agents live in arrays of shape [N]: vertex ``pos``, orientation ``ori`` (always 0 for
+models without rotation) and ``goal``. ``step(actions)`` applies a joint action only if it
+is legal under the model, else raises :class:`~sjrl.validate.IllegalMove` and changes
+nothing. When an agent stands on its goal after a step, the goal counts as finished at
+that timestep and the agent gets its next goal at once.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from sjrl.grid import Map
+from sjrl.kinematics import Model, get_model
+from sjrl.tasks import GoalsFromFile, GoalStream, UniformGoals
+from sjrl.validate import IllegalMove, collision_violations
+
+TRACE_FORMAT = "lmapf-trace/1"
+
+
+class World:
+    """N agents on a map under one model, with a lifelong goal stream.
+
+    ``tasks`` is ``"uniform"`` (goals from the seeded stream) or a path to a task file.
+    Start vertices are distinct and uniform, orientations uniform; every random choice
+    comes from ``numpy.random.default_rng(seed)``.
+    """
+
+    def __init__(
+        self,
+        map_: Map,
+        model: Model | str,
+        num_agents: int,
+        seed: int = 0,
+        tasks: str | Path = "uniform",
+    ) -> None:
+        self.map = map_
+        self.model = get_model(model) if isinstance(model, str) else model
+        if not 0 < num_agents <= map_.num_vertices:
+            raise ValueError(
+                f"{num_agents} agents do not fit on {map_.name} with {map_.num_vertices} free cells"
+            )
+        self.num_agents = num_agents
+        self.tasks_source = tasks
+        self.reset(seed)
+
+    # Episode -------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> None:
+        """Place agents and goals anew; the same seed gives the same episode."""
+        if seed is not None:
+            self.seed = seed
+        start_rng, task_rng = np.random.default_rng(self.seed).spawn(2)
+        n, V = self.num_agents, self.map.num_vertices
+        self.pos = start_rng.choice(V, size=n, replace=False).astype(np.int64)
+        if self.model.rotates:
+            self.ori = start_rng.integers(4, size=n).astype(np.int64)
+        else:
+            self.ori = np.zeros(n, dtype=np.int64)
+        self.goal_stream: GoalStream = (
+            UniformGoals(V, task_rng)
+            if self.tasks_source == "uniform"
+            else GoalsFromFile(self.tasks_source, self.map)
+        )
+        self.t = 0
+        self.finished = 0
+        self.finished_per_agent = np.zeros(n, dtype=np.int64)
+        self.just_finished = np.zeros(n, dtype=bool)  # agents that finished a goal at t
+        self.wait_count = np.zeros(V, dtype=np.int64)
+        self.occupancy = np.zeros(V, dtype=np.int64)
+        np.add.at(self.occupancy, self.pos, 1)
+        # tasks[k] = [agent, goal vertex, assigned, finished or -1]; open_task[i] indexes it.
+        self.task_log: list[list[int]] = []
+        self.open_task = np.zeros(n, dtype=np.int64)
+        self.goal = np.zeros(n, dtype=np.int64)
+        for i in range(n):
+            self._assign(i)
+        self._history_pos = [self.pos.copy()]
+        self._history_ori = [self.ori.copy()]
+
+    def _assign(self, agent: int) -> None:
+        goal = self.goal_stream.next_goal(agent, int(self.pos[agent]))
+        self.goal[agent] = goal
+        self.open_task[agent] = len(self.task_log)
+        self.task_log.append([agent, goal, self.t, -1])
+
+    # Dynamics ------------------------------------------------------------------------
+    def next_states(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The states a joint action leads to; IllegalMove if it breaks a rule."""
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_agents,):
+            raise IllegalMove(
+                f"joint action has shape {actions.shape}, expected ({self.num_agents},)"
+            )
+        v1, o1 = self.model.transition(self.map.nbr, self.pos, self.ori, actions)
+        errors = []
+        for i in np.flatnonzero(v1 < 0)[:10]:
+            r, c = self.map.cells[self.pos[i]]
+            a = int(actions[i])
+            name = self.model.actions[a] if 0 <= a < self.model.num_actions else f"code {a}"
+            errors.append(
+                f"illegal action: agent {i} at ({r}, {c}) o={self.ori[i]} takes {name} "
+                f"at t={self.t} into a blocked cell or unknown action"
+            )
+        if not errors:
+            errors = collision_violations(self.model, self.map, self.pos, v1, self.t)
+        if errors:
+            raise IllegalMove("; ".join(errors))
+        return v1, o1
+
+    def step(self, actions: np.ndarray) -> np.ndarray:
+        """Apply a legal joint action; returns the agents that finished a goal (bool [N])."""
+        v1, o1 = self.next_states(actions)
+        waited = (v1 == self.pos) & (o1 == self.ori)
+        np.add.at(self.wait_count, self.pos[waited], 1)
+        self.pos, self.ori = v1, o1
+        self.t += 1
+        np.add.at(self.occupancy, self.pos, 1)
+        arrived = self.pos == self.goal
+        self.just_finished = arrived
+        for i in np.flatnonzero(arrived):
+            self.task_log[self.open_task[i]][3] = self.t
+            self.finished += 1
+            self.finished_per_agent[i] += 1
+            self._assign(int(i))
+        self._history_pos.append(self.pos.copy())
+        self._history_ori.append(self.ori.copy())
+        return arrived
+
+    # Results -------------------------------------------------------------------------
+    @property
+    def throughput(self) -> float:
+        """Finished goals per timestep so far."""
+        return self.finished / self.t if self.t else 0.0
+
+    @property
+    def history(self) -> tuple[np.ndarray, np.ndarray]:
+        """Vertices and orientations at every timestep so far: two arrays [t+1, N]."""
+        return np.stack(self._history_pos), np.stack(self._history_ori)
+
+    def wait_fraction(self) -> float:
+        """Share of agent-timesteps spent waiting (neither moving nor rotating)."""
+        return float(self.wait_count.sum()) / (self.t * self.num_agents) if self.t else 0.0
+
+    def to_trace(self) -> dict:
+        """The whole discrete history as an lmapf-trace/1 document (DESIGN.md section 6)."""
+        pos, ori = self.history
+        rc = self.map.cells[pos]  # [T+1, N, 2]
+        states = np.concatenate([rc, ori[..., None]], axis=2).tolist()
+        tasks = [
+            {
+                "agent": agent,
+                "goal": self.map.cells[goal].tolist(),
+                "assigned": assigned,
+                "finished": None if finished < 0 else finished,
+            }
+            for agent, goal, assigned, finished in self.task_log
+        ]
+        return {
+            "format": TRACE_FORMAT,
+            "model": self.model.name,
+            "map": {
+                "name": self.map.name,
+                "height": self.map.height,
+                "width": self.map.width,
+                "grid": self.map.grid_lines(),
+            },
+            "num_agents": self.num_agents,
+            "steps": self.t,
+            "states": states,
+            "tasks": tasks,
+            "throughput": self.throughput,
+        }

@@ -1,0 +1,287 @@
+"""Guidance graphs and heuristic tables on tiny inline maps."""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+import pytest
+
+from sjrl import guidance
+from sjrl.grid import Map
+from sjrl.guidance import GuidanceError, HeuristicTable
+
+E, S, W, N, WAIT = 0, 1, 2, 3, 4
+
+# Row 1 has no horizontal edge and columns 1 and 3 have no vertical edge, so the expert
+# alternation must skip them: rows 0, 2 prefer E, W; columns 0, 2 prefer S, N.
+HAND = """
+....
+.@.@
+....
+"""
+
+RANDOM = """
+......@.
+.@@.....
+...@.@@.
+.@......
+...@@.@.
+.@......
+"""
+
+
+def corridor() -> Map:
+    return Map.from_text("....")
+
+
+def random_costs(m: Map, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    w = rng.uniform(1.0, 10.0, size=(m.num_vertices, 5))
+    w[:, :4][m.nbr < 0] = np.inf
+    return w
+
+
+def reference(m: Map, w: np.ndarray, rotations: bool, goal: int) -> np.ndarray:
+    """Plain heapq Dijkstra from the goal's states over reversed edges."""
+    V = m.num_vertices
+    preds: dict[int, list[tuple[int, float]]] = {}
+    if rotations:
+        for v in range(V):
+            for o in range(4):
+                s = 4 * v + o
+                if m.nbr[v, o] >= 0:
+                    preds.setdefault(4 * int(m.nbr[v, o]) + o, []).append((s, w[v, o]))
+                for t in (4 * v + (o + 1) % 4, 4 * v + (o + 3) % 4):
+                    preds.setdefault(t, []).append((s, w[v, WAIT]))
+        starts = [4 * goal + o for o in range(4)]
+        size = 4 * V
+    else:
+        for v in range(V):
+            for d in range(4):
+                if m.nbr[v, d] >= 0:
+                    preds.setdefault(int(m.nbr[v, d]), []).append((v, w[v, d]))
+        starts = [goal]
+        size = V
+    dist = np.full(size, np.inf)
+    heap = [(0.0, s) for s in starts]
+    for s in starts:
+        dist[s] = 0.0
+    while heap:
+        d, t = heapq.heappop(heap)
+        if d > dist[t]:
+            continue
+        for s, c in preds.get(t, []):
+            if d + c < dist[s]:
+                dist[s] = d + c
+                heapq.heappush(heap, (d + c, s))
+    return dist
+
+
+# Guidance graphs ----------------------------------------------------------------------
+
+
+def test_uniform_values_and_invalid_edges() -> None:
+    m = Map.from_text(HAND)
+    w = guidance.uniform(m, 2.0)
+    valid = np.concatenate([m.nbr >= 0, np.ones((m.num_vertices, 1), bool)], axis=1)
+    assert w.shape == (m.num_vertices, 5) and w.dtype == np.float64
+    assert np.all(w[valid] == 2.0) and np.all(np.isinf(w[~valid]))
+    assert np.all(guidance.uniform(m)[valid] == 5.5)
+    with pytest.raises(GuidanceError, match="positive"):
+        guidance.uniform(m, 0.0)
+
+
+def test_expert_alternates_and_skips_rows_without_edges() -> None:
+    m = Map.from_text(HAND)
+    w = guidance.expert(m)
+    v = m.vertex
+    # Row 0 prefers E, row 2 (the next row with horizontal edges) prefers W.
+    assert w[v(0, 0), E] == 3 and w[v(0, 1), W] == 7
+    assert w[v(2, 0), E] == 7 and w[v(2, 1), W] == 3
+    # Column 0 prefers S, column 2 (next with vertical edges) prefers N.
+    assert w[v(0, 0), S] == 3 and w[v(1, 0), N] == 7
+    assert w[v(0, 2), S] == 7 and w[v(2, 2), N] == 3
+    assert np.all(w[:, WAIT] == 5.5)
+    assert np.isinf(w[v(0, 1), S]) and np.isinf(w[v(0, 3), E]) and np.isinf(w[v(1, 0), E])
+    # The same prior passes validation (it is a usable guidance graph).
+    np.testing.assert_array_equal(guidance.validate(w, m), w)
+
+
+def test_load_round_trip_and_errors(tmp_path) -> None:
+    m = Map.from_text(HAND)
+    w = guidance.expert(m)
+    good = tmp_path / "good.npy"
+    guidance.save(good, w)
+    np.testing.assert_array_equal(guidance.load(good, m), w)
+    np.testing.assert_array_equal(guidance.resolve("good.npy", m, base_dir=tmp_path), w)
+
+    with pytest.raises(GuidanceError, match=r"missing\.npy: guidance file not found"):
+        guidance.load(tmp_path / "missing.npy", m)
+
+    shape = tmp_path / "shape.npy"
+    np.save(shape, np.ones((m.num_vertices, 4)))
+    with pytest.raises(GuidanceError, match=r"shape\.npy: expected shape \(10, 5\)"):
+        guidance.load(shape, m)
+
+    negative = tmp_path / "negative.npy"
+    bad = w.copy()
+    bad[m.vertex(0, 0), E] = -1.0
+    np.save(negative, bad)
+    with pytest.raises(GuidanceError, match=r"negative\.npy: 1 edge cost.*\(0, 0\) towards E"):
+        guidance.load(negative, m)
+
+    nan = tmp_path / "nan.npy"
+    bad = w.copy()
+    bad[3, WAIT] = np.nan
+    np.save(nan, bad)
+    with pytest.raises(GuidanceError, match="wait"):
+        guidance.load(nan, m)
+
+    junk = tmp_path / "junk.npy"
+    junk.write_bytes(b"not an array")
+    with pytest.raises(GuidanceError, match=r"junk\.npy: not a readable"):
+        guidance.load(junk, m)
+
+    # Invalid edges may hold anything in a file; they come back as inf.
+    anything = tmp_path / "anything.npy"
+    np.save(anything, np.where(np.isinf(w), -5.0, w))
+    np.testing.assert_array_equal(guidance.load(anything, m), w)
+
+
+def test_resolve_names_and_unknown_spec() -> None:
+    m = Map.from_text(HAND)
+    np.testing.assert_array_equal(guidance.resolve("uniform", m), guidance.uniform(m))
+    np.testing.assert_array_equal(guidance.resolve("expert", m), guidance.expert(m))
+    with pytest.raises(GuidanceError, match="unknown guidance 'fancy'"):
+        guidance.resolve("fancy", m)
+
+
+def test_cost_digest_tracks_content() -> None:
+    m = Map.from_text(HAND)
+    a, b = guidance.uniform(m), guidance.expert(m)
+    assert guidance.cost_digest(a) == guidance.cost_digest(a.copy())
+    assert guidance.cost_digest(a) != guidance.cost_digest(b)
+    assert len(guidance.cost_digest(a)) == 16
+
+
+# Heuristic tables ---------------------------------------------------------------------
+
+
+def test_corridor_state_heuristic() -> None:
+    m = corridor()
+    h = HeuristicTable(m, guidance.uniform(m, 1.0), rotations=True)
+    assert h.all_goals and h.num_states == 16
+    row = h.lookup(3)
+    assert row[4 * 0 + E] == 3  # three forwards
+    assert row[4 * 0 + W] == 5  # two rotations, three forwards
+    assert row[4 * 0 + N] == 4  # one rotation, three forwards
+    np.testing.assert_array_equal(row[12:16], 0)
+    assert not row.flags.writeable
+
+    table, row_of_agent = h.rows(np.array([3, 0, 3]))
+    assert table.dtype == np.float32 and table.flags.c_contiguous and table.shape == (4, 16)
+    assert row_of_agent.dtype == np.int64
+    np.testing.assert_array_equal(row_of_agent, [3, 0, 3])
+
+
+@pytest.mark.parametrize("rotations", [True, False])
+def test_all_goals_matches_reference(rotations: bool) -> None:
+    m = Map.from_text(RANDOM)
+    w = random_costs(m)
+    h = HeuristicTable(m, w, rotations=rotations)
+    assert h.all_goals
+    for g in range(m.num_vertices):
+        np.testing.assert_allclose(h.lookup(g), reference(m, w, rotations, g), rtol=1e-6)
+
+
+@pytest.mark.parametrize("rotations", [True, False])
+def test_on_demand_equals_all_goals(rotations: bool) -> None:
+    m = Map.from_text(RANDOM)
+    w = random_costs(m, seed=1)
+    full = HeuristicTable(m, w, rotations=rotations)
+    # Room for 3 rows only: every call that asks for more must grow, others must evict.
+    small = HeuristicTable(m, w, rotations=rotations, budget_bytes=3 * full.num_states * 4)
+    assert full.all_goals and not small.all_goals
+    rng = np.random.default_rng(2)
+    most = 0
+    for size in [2, 3, 5, 1, 3, 8, 2, 2]:
+        goals = rng.integers(0, m.num_vertices, size=size)
+        most = max(most, np.unique(goals).size)
+        table, row_of_agent = small.rows(goals)
+        assert table.dtype == np.float32 and table.flags.c_contiguous
+        assert row_of_agent.dtype == np.int64
+        full_table, full_rows = full.rows(goals)
+        np.testing.assert_array_equal(full_rows, goals)
+        np.testing.assert_array_equal(table[row_of_agent], full_table[goals])
+    assert small.capacity == most > 3  # grew past the budget only as far as a call needed
+    assert small.computed_goals > 0 and small.build_seconds > 0
+    # A stale-proof copy from lookup survives later evictions.
+    kept = small.lookup(0)
+    small.rows(np.arange(1, m.num_vertices))
+    np.testing.assert_array_equal(kept, full.lookup(0))
+
+
+def test_on_demand_keeps_recent_goals() -> None:
+    m = Map.from_text(RANDOM)
+    h = HeuristicTable(m, guidance.uniform(m), rotations=True, budget_bytes=1)
+    h.rows(np.array([1, 2]))
+    done = h.computed_goals
+    h.rows(np.array([2, 1, 1]))
+    assert h.computed_goals == done  # both resident, nothing recomputed
+
+
+def test_cache_round_trip(tmp_path) -> None:
+    m = Map.from_text(RANDOM)
+    w = random_costs(m)
+    first = HeuristicTable(m, w, rotations=True, cache_dir=tmp_path)
+    files = list(tmp_path.glob("*.npy"))
+    assert len(files) == 1 and not first.from_cache
+    assert m.digest() in files[0].name and guidance.cost_digest(w) in files[0].name
+    second = HeuristicTable(m, w, rotations=True, cache_dir=tmp_path)
+    assert second.from_cache and second.build_seconds == 0
+    np.testing.assert_array_equal(second.rows(np.arange(3))[0], first.rows(np.arange(3))[0])
+    # Another cost array, model or unit flag is another file.
+    HeuristicTable(m, w, rotations=False, cache_dir=tmp_path)
+    HeuristicTable(m, w, rotations=True, cache_dir=tmp_path, unit_cost=True)
+    HeuristicTable(m, random_costs(m, seed=5), rotations=True, cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("*.npy"))) == 4
+    assert not list(tmp_path.glob("*.tmp"))
+    # A damaged cache file is recomputed, not trusted.
+    files[0].write_bytes(b"garbage")
+    third = HeuristicTable(m, w, rotations=True, cache_dir=tmp_path)
+    assert not third.from_cache
+    np.testing.assert_array_equal(third.lookup(4), first.lookup(4))
+
+
+@pytest.mark.parametrize("rotations", [True, False])
+def test_unit_cost_ignores_w(rotations: bool) -> None:
+    m = Map.from_text(RANDOM)
+    ones = HeuristicTable(m, guidance.uniform(m, 1.0), rotations=rotations)
+    unit = HeuristicTable(m, random_costs(m), rotations=rotations, unit_cost=True)
+    no_w = HeuristicTable(m, None, rotations=rotations, unit_cost=True)
+    goals = np.arange(m.num_vertices)
+    np.testing.assert_array_equal(unit.rows(goals)[0], ones.rows(goals)[0])
+    np.testing.assert_array_equal(no_w.rows(goals)[0], ones.rows(goals)[0])
+    with pytest.raises(GuidanceError):
+        HeuristicTable(m, None, rotations=rotations)
+
+
+def test_vertex_graph_corridor_with_expert_costs() -> None:
+    m = corridor()
+    h = HeuristicTable(m, guidance.expert(m), rotations=False)
+    assert h.num_states == 4
+    assert h.lookup(3)[0] == 9  # three moves along the preferred direction E
+    assert h.lookup(0)[3] == 21  # three moves against it
+    assert h.lookup(2)[2] == 0
+
+
+def test_bad_goals_and_bad_costs() -> None:
+    m = corridor()
+    h = HeuristicTable(m, guidance.uniform(m), rotations=True)
+    with pytest.raises(IndexError):
+        h.rows(np.array([4]))
+    with pytest.raises(ValueError):
+        h.rows(np.array([0.5]))
+    with pytest.raises(GuidanceError, match="expected shape"):
+        HeuristicTable(m, np.ones((3, 5)), rotations=True)

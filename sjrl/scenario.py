@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import dataclasses
 import numbers
-import re
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from sjrl.grid import GENERATOR_NAMES
 
 MODELS = ("r2", "rotation", "robust", "standard")
 
@@ -52,10 +53,6 @@ TABLES: dict[str, tuple[str, ...]] = {
 RESERVED_TABLES = ("robot", "disturbance", "train")
 RESERVED_KEYS = {"execution": ("lead",)}
 PHYSICS_MODES = ("physics", "adg", "timed")
-
-_GENERATOR_RE = re.compile(
-    r"[A-Za-z_][A-Za-z0-9_]*(:[A-Za-z_][A-Za-z0-9_]*=[^,=:\s]+(,[A-Za-z_][A-Za-z0-9_]*=[^,=:\s]+)*)?"
-)
 
 
 class ScenarioError(ValueError):
@@ -182,11 +179,22 @@ def _seeds(value: Any, table: str = "run", key: str = "seeds") -> tuple[int, ...
 
 def _generator(value: Any, table: str = "map", key: str = "generator") -> str:
     value = _string(value, table, key)
-    # Only the shape is checked here; the map loader knows the generator names and
-    # their parameters and reports those itself.
-    if not _GENERATOR_RE.fullmatch(value):
+    # The name and the argument list's shape are checked here, cheaply; sjrl.grid checks
+    # each argument (and reports it) when it builds the map.
+    name, colon, rest = value.partition(":")
+    if not value.strip():
+        raise ScenarioError("must not be empty", table=table, key=key)
+    if name.strip() not in GENERATOR_NAMES:
         raise ScenarioError(
-            f"malformed generator spec {_show(value)}; expected NAME or NAME:key=value,...",
+            f"unknown generator {_show(name.strip())} in {_show(value)}; "
+            f"valid generators: {', '.join(GENERATOR_NAMES)}",
+            table=table,
+            key=key,
+        )
+    if colon and any(not arg.strip() for arg in rest.split(",")):
+        raise ScenarioError(
+            f"malformed generator spec {_show(value)}: empty argument; "
+            "expected NAME or NAME:arg,arg,...",
             table=table,
             key=key,
         )
@@ -494,13 +502,15 @@ def _guidance_value(value: Any, base_dir: Path) -> str | Path:
 
 
 def _map_from_flag(value: Any) -> MapSpec:
+    # The same rule as sjrl.grid.load_map: an existing file or a name ending in .map is
+    # a file, anything else a generator spec.
     value = _string(value, "map", "file/generator")
-    if value.endswith(".map") or Path(value).is_file():
+    if value.strip().lower().endswith(".map") or Path(value).is_file():
         return MapSpec(file=Path(value))
-    if not _GENERATOR_RE.fullmatch(value):
+    if value.partition(":")[0].strip() not in GENERATOR_NAMES:
         raise ScenarioError(
             f"{_show(value)} is neither an existing file nor a generator spec "
-            "(NAME or NAME:key=value,...)",
+            f"(generators: {', '.join(GENERATOR_NAMES)})",
             table="map",
             key="file/generator",
         )

@@ -70,7 +70,7 @@ def project(tmp_path: Path) -> Path:
     for rel in ("maps", "tasks", "guidance", "ckpt"):
         (tmp_path / rel).mkdir()
     (tmp_path / "maps" / "tiny.map").write_text(TINY_MAP)
-    (tmp_path / "tasks" / "stream.txt").write_text("0 0 3\n")
+    (tmp_path / "tasks" / "stream.txt").write_text("0 0\n0 3\n")
     np.save(tmp_path / "guidance" / "w.npy", np.full((10, 5), 5.5, np.float32))
     (tmp_path / "ckpt" / "p.pt").write_bytes(b"")
     return tmp_path
@@ -331,25 +331,34 @@ def test_bad_values(tmp_path: Path, table: str, body: str, expected: str) -> Non
 
 
 @pytest.mark.parametrize(
-    ("spec", "ok"),
+    "spec",
     [
-        ("warehouse", True),
-        ("random:height=32,width=32,obstacle_ratio=0.2,seed=1", True),
-        ("random:", False),
-        ("random:height", False),
-        ("random:height=3,", False),
-        ("maps/foo", False),
-        ("", False),
-        ("two words", False),
+        "warehouse",
+        "random:height=32,width=32,obstacle_ratio=0.2,seed=1",
+        "random:32x32,0.2,seed=3",
+        "empty:4x4",
     ],
 )
-def test_generator_syntax(spec: str, ok: bool) -> None:
+def test_generator_specs_accepted(spec: str) -> None:
     data = minimal(map={"generator": spec})
-    if ok:
-        assert parse_scenario(data, Path("g.toml"), Path(".")).map.generator == spec
-    else:
-        with pytest.raises(ScenarioError, match=r"^g\.toml: \[map\] generator: malformed"):
-            parse_scenario(data, Path("g.toml"), Path("."))
+    assert parse_scenario(data, Path("g.toml"), Path(".")).map.generator == spec
+
+
+@pytest.mark.parametrize(
+    ("spec", "expected"),
+    [
+        ("", "must not be empty"),
+        ("maps/foo", 'unknown generator "maps/foo" in "maps/foo"; valid generators: empty, '),
+        ("mall:3x3", 'unknown generator "mall" in "mall:3x3"; valid generators: '),
+        ("random:", 'malformed generator spec "random:": empty argument'),
+        ("random:3x3,,seed=1", 'malformed generator spec "random:3x3,,seed=1": empty argument'),
+    ],
+)
+def test_generator_spec_errors(spec: str, expected: str) -> None:
+    data = minimal(map={"generator": spec})
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(data, Path("g.toml"), Path("."))
+    assert str(info.value).startswith(f"g.toml: [map] generator: {expected}")
 
 
 def test_map_file_wrong_type(tmp_path: Path) -> None:
@@ -417,6 +426,19 @@ def test_agents_fit(tmp_path: Path) -> None:
         f"{path}: [agents] count: 300 agents do not fit on a map with 120 free cells"
     )
     assert (info.value.table, info.value.key) == ("agents", "count")
+
+
+def test_spec_feeds_the_map_loader(project: Path) -> None:
+    from sjrl.grid import load_map
+
+    s = load_scenario(write(project, FULL))
+    tiny = load_map(s.map.spec())
+    assert tiny.num_vertices == 10
+    check_agents_fit(s, tiny.num_vertices)
+    with pytest.raises(ScenarioError, match="11 agents do not fit on a map with 10 free cells"):
+        check_agents_fit(s.with_overrides(agents=11), tiny.num_vertices)
+    generated = s.with_overrides(map="empty:4x4")
+    assert load_map(generated.map.spec()).num_vertices == 16
 
 
 # Overrides -----------------------------------------------------------------------------

@@ -7,16 +7,18 @@ from sjrl.planners.causal_pibt import CausalPIBT
 from sjrl.planners.pibt import PIBT
 from sjrl.planners.shields import NACS, NVCS
 
-PLANNERS: dict[str, type[Planner]] = {p.name: p for p in (CausalPIBT, NVCS, NACS, PIBT)}
+PLANNER_CLASSES: dict[str, type[Planner]] = {p.name: p for p in (CausalPIBT, NVCS, NACS, PIBT)}
 
 
 def make_planner(name: str, world, heuristic, guidance, seed: int = 0) -> Planner:
     """The planner called ``name`` for ``world``; ValueError for unknown names or models."""
     try:
-        cls = PLANNERS[name]
+        cls = PLANNER_CLASSES[name]
     except KeyError:
-        raise ValueError(f"unknown planner {name!r} (planners: {', '.join(PLANNERS)})") from None
+        raise ValueError(
+            f"unknown planner {name!r} (planners: {', '.join(PLANNER_CLASSES)})"
+        ) from None
     return cls(world, heuristic, guidance, seed)
 
 
-__all__ = ["PLANNERS", "Planner", "make_planner"]
+__all__ = ["PLANNER_CLASSES", "Planner", "make_planner"]

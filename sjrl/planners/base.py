@@ -6,6 +6,7 @@ import numpy as np
 
 from sjrl.guidance import HeuristicTable
 from sjrl.planners.common import candidate_order, update_priorities
+from sjrl.scenario import PLANNERS
 from sjrl.world import World
 
 
@@ -19,14 +20,13 @@ class Planner:
     """
 
     name = "planner"
-    #: the models this planner is correct for
-    models: tuple[str, ...] = ()
 
     def __init__(self, world: World, heuristic: HeuristicTable, guidance: np.ndarray, seed=0):
-        if world.model.name not in self.models:
+        models = PLANNERS[self.name]
+        if world.model.name not in models:
             raise ValueError(
                 f"planner {self.name} does not support model {world.model.name} "
-                f"(models: {', '.join(self.models)})"
+                f"(models: {', '.join(models)})"
             )
         self.heuristic = heuristic
         self.guidance = guidance

@@ -20,7 +20,6 @@ from sjrl.world import World
 
 class CausalPIBT(Planner):
     name = "causal_pibt"
-    models = ("r2", "robust")
 
     def __init__(self, world: World, heuristic, guidance, seed=0):
         super().__init__(world, heuristic, guidance, seed)

@@ -18,7 +18,6 @@ from sjrl.world import World
 
 class PIBT(Planner):
     name = "pibt"
-    models = ("standard", "rotation")
 
     def plan(self, world: World, proposals: np.ndarray | None = None) -> np.ndarray:
         pos, n, V = world.pos, world.num_agents, world.map.num_vertices

@@ -18,7 +18,7 @@ from sjrl.world import World
 
 
 class _Shield(Planner):
-    models = ("r2", "robust")
+    """The shield both naive planners share; subclasses make the proposals."""
 
     def _shielded(self, world: World, order: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """The proposed joint action with every entry the shield refuses turned into a wait."""

@@ -1,0 +1,250 @@
+"""``sjrl bench``: the project's own timings and throughput tables (see BENCHMARKS.md).
+
+Three suites, each printing a table and optionally adding to one JSON file:
+
+- ``speed``: heuristic tables for warehouse_small, then causal_pibt (r2) and pibt
+  (standard, rotation) at 256 agents for 512 steps on warehouse_small, and on
+  random-32-32-20 for comparison with other implementations;
+- ``large``: causal_pibt on warehouse_large with 1,000 agents and on-demand tables,
+  with the peak memory of the process;
+- ``throughput``: mean and std over seeds of every planner/model pair with uniform and
+  expert guidance on warehouse_small and sortation_small.
+
+Maps come from ``../shared/maps`` (or ``--maps DIR``) when present, else from the
+generators of the same layout (warehouse, sortation, random); warehouse_large has no
+generator and is skipped without its file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sjrl import grid
+from sjrl.guidance import HeuristicTable, resolve
+from sjrl.planners import make_planner
+from sjrl.world import World
+
+SUITES = ("speed", "large", "throughput")
+# (planner, model) pairs of the throughput table, in the order of the issue.
+PAIRS = (
+    ("causal_pibt", "r2"),
+    ("nvcs", "r2"),
+    ("nacs", "r2"),
+    ("causal_pibt", "robust"),
+    ("pibt", "standard"),
+    ("pibt", "rotation"),
+)
+FALLBACK_GENERATORS = {
+    "warehouse_small": "warehouse",
+    "sortation_small": "sortation",
+    "random-32-32-20": "random:32x32,0.2",
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--suite",
+        choices=SUITES,
+        action="append",
+        help="suite to run (repeatable; default: speed and large)",
+    )
+    parser.add_argument("--agents", type=int, default=256, help="agents on the small maps")
+    parser.add_argument("--steps", type=int, default=512, help="timesteps per run")
+    parser.add_argument("--seeds", type=int, default=8, help="seeds in the throughput suite")
+    parser.add_argument("--large-agents", type=int, default=1000, help="agents on warehouse_large")
+    parser.add_argument("--large-steps", type=int, default=200, help="timesteps on warehouse_large")
+    parser.add_argument(
+        "--maps",
+        type=Path,
+        default=None,
+        help="folder of benchmark .map files (default: ../shared/maps if it exists)",
+    )
+    parser.add_argument(
+        "--cpu",
+        type=int,
+        default=0,
+        help="pin the process to this CPU core (-1: do not pin); timings are per core",
+    )
+    parser.add_argument("--json", type=Path, default=None, help="write all figures as JSON")
+
+
+def find_map(name: str, maps_dir: Path | None) -> grid.Map | None:
+    """The benchmark map ``name`` from the maps folder, else its generated twin, else None."""
+    for folder in (maps_dir, Path("../shared/maps"), Path(__file__).parents[2] / "shared/maps"):
+        if folder is not None and (folder / f"{name}.map").is_file():
+            return grid.Map.from_file(folder / f"{name}.map")
+    spec = FALLBACK_GENERATORS.get(name)
+    return grid.generate(spec) if spec else None
+
+
+def timed_run(map_, model, planner_name, agents, steps, seed=0, guidance="uniform", table=None):
+    """Run one episode; planner and world-step times are measured separately."""
+    world = World(map_, model, agents, seed=seed)
+    w = resolve(guidance, map_)
+    if table is None:
+        table = HeuristicTable(map_, w, rotations=world.model.rotates)
+    planner = make_planner(planner_name, world, table, w, seed=seed)
+    plan_s = np.zeros(steps)
+    step_s = np.zeros(steps)
+    for t in range(steps):
+        t0 = time.perf_counter()
+        actions = planner.plan(world)
+        t1 = time.perf_counter()
+        world.step(actions)
+        plan_s[t], step_s[t] = t1 - t0, time.perf_counter() - t1
+    return {
+        "map": map_.name,
+        "model": model,
+        "planner": planner_name,
+        "guidance": guidance,
+        "agents": agents,
+        "steps": steps,
+        "seed": seed,
+        "throughput": world.throughput,
+        # The first step computes every agent's first table where tables are on demand.
+        "planner_ms_first_step": 1e3 * plan_s[0],
+        "planner_ms_per_step": 1e3 * plan_s[1:].mean(),
+        "planner_ms_p95": 1e3 * float(np.percentile(plan_s[1:], 95)),
+        "world_ms_per_step": 1e3 * step_s.mean(),
+        "heuristic_s": table.build_seconds,
+    }
+
+
+def warm_up(map_) -> None:
+    """Compile the numba kernels once so that no timing includes compilation."""
+    for planner, model in PAIRS:
+        timed_run(map_, model, planner, 8, 2)
+
+
+def speed_suite(args) -> list[dict]:
+    rows = []
+    small = find_map("warehouse_small", args.maps)
+    for rotations in (True, False):
+        for guidance in ("uniform", "expert"):
+            w = resolve(guidance, small)
+            table = HeuristicTable(small, w, rotations=rotations)
+            states = "(v,o) states" if rotations else "vertices"
+            rows.append(
+                {
+                    "case": f"heuristic tables, all goals, {states}",
+                    "map": small.name,
+                    "guidance": guidance,
+                    "seconds": table.build_seconds,
+                    "megabytes": table.nbytes / 2**20,
+                }
+            )
+    for map_name in ("warehouse_small", "random-32-32-20"):
+        map_ = find_map(map_name, args.maps)
+        for planner, model in (("causal_pibt", "r2"), ("pibt", "standard"), ("pibt", "rotation")):
+            r = timed_run(map_, model, planner, args.agents, args.steps)
+            rows.append({"case": f"{planner} ({model})", **r})
+    return rows
+
+
+def large_suite(args) -> list[dict]:
+    map_ = find_map("warehouse_large", args.maps)
+    if map_ is None or map_.num_vertices < 10000:
+        print("large: warehouse_large.map not found, skipped")
+        return []
+    t0 = time.perf_counter()
+    r = timed_run(map_, "r2", "causal_pibt", args.large_agents, args.large_steps)
+    r["wall_s"] = time.perf_counter() - t0
+    # ru_maxrss is in KiB on Linux.
+    r["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return [{"case": "causal_pibt (r2), on-demand tables", **r}]
+
+
+def throughput_suite(args) -> list[dict]:
+    rows = []
+    for map_name in ("warehouse_small", "sortation_small"):
+        map_ = find_map(map_name, args.maps)
+        for guidance in ("uniform", "expert"):
+            tables = {}
+            for planner, model in PAIRS:
+                rotates = model in ("r2", "rotation")
+                if rotates not in tables:
+                    tables[rotates] = HeuristicTable(
+                        map_, resolve(guidance, map_), rotations=rotates
+                    )
+                per_seed = [
+                    timed_run(
+                        map_,
+                        model,
+                        planner,
+                        args.agents,
+                        args.steps,
+                        seed,
+                        guidance,
+                        tables[rotates],
+                    )["throughput"]
+                    for seed in range(args.seeds)
+                ]
+                rows.append(
+                    {
+                        "map": map_.name,
+                        "guidance": guidance,
+                        "planner": planner,
+                        "model": model,
+                        "agents": args.agents,
+                        "steps": args.steps,
+                        "seeds": args.seeds,
+                        "mean": float(np.mean(per_seed)),
+                        "std": float(np.std(per_seed)),
+                        "per_seed": per_seed,
+                    }
+                )
+                print(
+                    f"  {map_.name:18} {guidance:8} {planner:12} {model:9} "
+                    f"{rows[-1]['mean']:6.3f} ± {rows[-1]['std']:.3f}",
+                    flush=True,
+                )
+    return rows
+
+
+def print_rows(suite: str, rows: list[dict]) -> None:
+    print(f"\n== {suite} ==")
+    for r in rows:
+        if "seconds" in r:
+            print(
+                f"{r['case']:44} {r['map']:18} {r['guidance']:8} "
+                f"{r['seconds']:7.3f} s  {r['megabytes']:6.1f} MB"
+            )
+        elif "planner_ms_per_step" in r:
+            extra = f"  first step {r['planner_ms_first_step']:.0f} ms"
+            if "peak_rss_mb" in r:
+                extra += f"  peak RSS {r['peak_rss_mb']:.0f} MB"
+            print(
+                f"{r['case']:36} {r['map']:18} N={r['agents']:<5} "
+                f"plan {r['planner_ms_per_step']:7.3f} ms/step (p95 {r['planner_ms_p95']:.3f}) "
+                f"world {r['world_ms_per_step']:.3f} ms/step  throughput {r['throughput']:.3f}"
+                f"{extra}"
+            )
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.cpu >= 0 and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {args.cpu})
+    suites = args.suite or ["speed", "large"]
+    warm_up(grid.Map.from_text("....\n.@..\n....\n..@.\n...."))
+    results = {
+        "date": time.strftime("%Y-%m-%d"),
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "python": platform.python_version(),
+    }
+    for suite in suites:
+        rows = {"speed": speed_suite, "large": large_suite, "throughput": throughput_suite}[suite](
+            args
+        )
+        print_rows(suite, rows)
+        results[suite] = rows
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
+    return 0

@@ -169,6 +169,12 @@ def _task_violations(trace: dict[str, Any], v: np.ndarray, map_: Map, limit: int
             t_free = 0  # the timestep at which agent i needs its next goal
             for k, task in enumerate(tasks):
                 goal = map_.vertex(*task["goal"])
+                if not 0 <= task["assigned"] <= steps:
+                    out.append(
+                        f"task: agent {i} got goal {tuple(task['goal'])} at "
+                        f"t={task['assigned']}, outside the trace's 0..{steps}"
+                    )
+                    break
                 if v[task["assigned"], i] == goal:
                     out.append(
                         f"task: agent {i} got goal {tuple(task['goal'])} where it stands "
@@ -203,6 +209,7 @@ def _task_violations(trace: dict[str, Any], v: np.ndarray, map_: Map, limit: int
     except (KeyError, TypeError, ValueError, MapError) as err:
         return out + [f"malformed tasks: {err}"]
     throughput = finished_count / steps if steps else 0.0
-    if abs(float(trace.get("throughput", -1)) - throughput) > 1e-9:
-        out.append(f"throughput: stated {trace.get('throughput')}, recomputed {throughput}")
+    stated = trace.get("throughput")
+    if not isinstance(stated, int | float) or abs(stated - throughput) > 1e-9:
+        out.append(f"throughput: stated {stated}, recomputed {throughput}")
     return out

@@ -23,7 +23,8 @@ class _Shield(Planner):
     def _shielded(self, world: World, order: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """The proposed joint action with every entry the shield refuses turned into a wait."""
         v1, _ = world.model.transition(world.map.nbr, world.pos, world.ori, actions)
-        enters = v1 != world.pos
+        # A proposal into a wall (v1 == -1) is infeasible: it becomes a wait as well.
+        enters = (v1 != world.pos) & (v1 >= 0)
         shield_entries(order, v1, occupancy(world.pos, world.map.num_vertices), enters)
         return np.where((v1 != world.pos) & ~enters, world.model.wait, actions)
 

@@ -1,0 +1,493 @@
+"""The ``sjrl`` command line: run scenarios, gate on throughput, show maps, check traces.
+
+Commands (docs/cli.md documents every flag and the output files)::
+
+    sjrl run [SCENARIO.toml] [flags]   run a scenario headlessly, print a summary table
+    sjrl map FILE_OR_GENERATOR         print a map and its size
+    sjrl validate TRACE                re-check a trace file from its content alone
+    sjrl bench ...                     benchmarks (when sjrl.bench is installed)
+
+Exit codes: 0 ok, 1 trace validation failed, 2 usage or input error (one line on stderr,
+``sjrl: error: ...``), 3 throughput gate failed. Unexpected exceptions keep their
+traceback: they are bugs, not input errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+import sjrl
+
+EXIT_OK, EXIT_INVALID, EXIT_USAGE, EXIT_GATE = 0, 1, 2, 3
+
+# The scenario `sjrl run` uses without a scenario file: the content of
+# scenarios/quickstart.toml (tests check that the two agree).
+DEFAULT_SCENARIO: dict[str, dict[str, Any]] = {
+    "map": {"generator": "warehouse"},
+    "agents": {"count": 128},
+    "model": {"name": "r2"},
+    "planner": {"name": "causal_pibt", "guidance": "expert"},
+    "run": {"steps": 512, "seeds": 3},
+}
+DEFAULT_SCENARIO_NAME = "quickstart"
+
+
+def default_scenario():
+    """The embedded default scenario (:data:`DEFAULT_SCENARIO`), named ``quickstart``."""
+    import dataclasses
+
+    from sjrl.scenario import parse_scenario
+
+    scenario = parse_scenario(DEFAULT_SCENARIO, None, Path.cwd())
+    return dataclasses.replace(scenario, name=DEFAULT_SCENARIO_NAME)
+
+
+class UsageError(Exception):
+    """A problem with the user's input: reported as one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports errors as one line (no usage block) with exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{message} (see '{self.prog} --help')")
+
+
+# Parser ---------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="sjrl",
+        description="Lifelong multi-agent path finding with rotations: run scenarios "
+        "headlessly, gate on throughput, inspect maps and traces.",
+        epilog="Exit codes: 0 ok, 1 trace validation failed, 2 usage or input error, "
+        "3 throughput gate failed. See docs/cli.md.",
+    )
+    parser.add_argument("--version", action="version", version=f"sjrl {sjrl.__version__}")
+    sub = parser.add_subparsers(
+        dest="command", metavar="COMMAND", parser_class=_Parser, help="the command to run"
+    )
+    _add_run(sub)
+    _add_map(sub)
+    _add_validate(sub)
+    _add_bench(sub)
+    return parser
+
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run",
+        help="run a scenario and print per-seed and mean figures",
+        description="Run every seed of a scenario on the grid and print a summary table "
+        "(throughput, finished goals, planner time, wait fraction, mean pairwise distance). "
+        "Flags override the scenario file; paths given as flags are relative to the "
+        "working directory, paths in the scenario file relative to that file.",
+    )
+    p.add_argument(
+        "scenario",
+        nargs="?",
+        metavar="SCENARIO.toml",
+        help="scenario file; without it an embedded default (the content of "
+        "scenarios/quickstart.toml: warehouse, 128 agents, r2, causal_pibt) is used",
+    )
+    g = p.add_argument_group("scenario overrides")
+    g.add_argument("--agents", type=int, metavar="N", help="number of agents ([agents] count)")
+    seeds = g.add_mutually_exclusive_group()
+    seeds.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        metavar="S",
+        help="the seeds to run, e.g. --seeds 0 1 2 ([run] seeds)",
+    )
+    seeds.add_argument(
+        "--num-seeds", type=int, metavar="N", help="run seeds 0..N-1 (instead of --seeds)"
+    )
+    g.add_argument("--steps", type=int, metavar="T", help="timesteps per seed ([run] steps)")
+    g.add_argument(
+        "--map",
+        metavar="FILE_OR_GENERATOR",
+        help="a .map file or a generator spec such as warehouse, empty:32x32 or "
+        "random:32x32,0.2,seed=1 ([map])",
+    )
+    g.add_argument(
+        "--model", metavar="M", help="motion model: r2, rotation, robust or standard ([model] name)"
+    )
+    g.add_argument(
+        "--planner",
+        metavar="P",
+        help="planner: causal_pibt, nvcs, nacs or pibt ([planner] name); with --model alone "
+        "a default planner follows the model",
+    )
+    g.add_argument(
+        "--guidance",
+        metavar="G",
+        help="guidance graph: uniform, expert or a .npy file ([planner] guidance)",
+    )
+    g.add_argument(
+        "--jobs",
+        type=int,
+        metavar="J",
+        help="parallel processes over seeds ([run] jobs; default 1); results are the same "
+        "for any J",
+    )
+    o = p.add_argument_group("outputs (default: the scenario's [output] table; '' disables)")
+    o.add_argument(
+        "--trace",
+        metavar="PATH",
+        help="write the FIRST seed's trace (lmapf-trace/1 JSON; gzipped if PATH ends in .gz)",
+    )
+    o.add_argument("--json", metavar="PATH", help="write the run summary as JSON")
+    o.add_argument(
+        "--heatmap", metavar="PATH.png", help="draw the FIRST seed's per-vertex wait heatmap"
+    )
+    gate = p.add_argument_group("throughput gate")
+    gate.add_argument(
+        "--baseline",
+        metavar="FILE",
+        help="compare the mean throughput with this baseline; exit 3 if it dropped by more "
+        "than the tolerance (relative AND in std over seeds), exit 2 if the baseline is "
+        "for another configuration",
+    )
+    gate.add_argument(
+        "--save-baseline",
+        metavar="FILE",
+        help="write this run's throughput as a baseline file (after any --baseline check)",
+    )
+    gate.add_argument(
+        "--tolerance",
+        type=float,
+        metavar="REL",
+        help="relative tolerance of the gate, e.g. 0.05 for 5%% (overrides the baseline's "
+        "stored value; stored by --save-baseline; default 0.05)",
+    )
+    gate.add_argument(
+        "--sigmas",
+        type=float,
+        metavar="K",
+        help="tolerance in baseline standard deviations over seeds (overrides the stored "
+        "value; stored by --save-baseline; default 3)",
+    )
+    p.add_argument(
+        "--quiet",
+        "-q",
+        action="store_true",
+        help="no progress bar and no table; errors and the gate's PASS/FAIL line still print",
+    )
+    p.set_defaults(func=cmd_run)
+
+
+def _add_map(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "map",
+        help="print a map and its size",
+        description="Print a map (after preprocessing: only the largest 4-connected free "
+        "component is free) with its endpoints E and stations S, then a line with its name, "
+        "size HxW and free-cell count.",
+    )
+    p.add_argument(
+        "spec",
+        metavar="FILE_OR_GENERATOR",
+        help="a Moving-AI .map file or a generator spec (warehouse, sortation, "
+        "random:32x32,0.2,seed=1, empty:32x32, ...)",
+    )
+    p.add_argument("--plain", action="store_true", help="print only '.' and '@' (no E/S marks)")
+    p.set_defaults(func=cmd_map)
+
+
+def _add_validate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "validate",
+        help="re-check a trace file (exit 1 if it breaks a rule)",
+        description="Re-check an lmapf-trace/1 file from its content alone: map, model, "
+        "every transition and collision rule, every goal event and the stated throughput.",
+    )
+    p.add_argument("trace", metavar="TRACE", help="trace file (.json or .json.gz)")
+    p.add_argument(
+        "--limit",
+        type=int,
+        default=10,
+        metavar="K",
+        help="print at most K violations (default 10)",
+    )
+    p.set_defaults(func=cmd_validate)
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    try:
+        from sjrl import bench
+    except ModuleNotFoundError as err:
+        if err.name != "sjrl.bench":
+            raise  # a dependency of bench is missing: that is a bug worth seeing
+        return
+    p = sub.add_parser("bench", help="benchmarks (see BENCHMARKS.md)", description=bench.__doc__)
+    bench.add_arguments(p)
+    p.set_defaults(func=bench.main)
+
+
+# Commands -------------------------------------------------------------------------------
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from sjrl import runner
+    from sjrl.scenario import ScenarioError, load_scenario
+
+    scenario = default_scenario() if args.scenario is None else load_scenario(args.scenario)
+    scenario = scenario.with_overrides(
+        agents=args.agents,
+        seeds=args.seeds if args.seeds is not None else args.num_seeds,
+        steps=args.steps,
+        map=args.map,
+        model=args.model,
+        planner=args.planner,
+        guidance=args.guidance,
+        jobs=args.jobs,
+        trace=args.trace,
+        json=args.json,
+        heatmap=args.heatmap,
+    )
+    # Read everything that can be wrong before spending minutes on a run.
+    baseline = runner.read_baseline(args.baseline) if args.baseline else None
+    for value, what in ((args.tolerance, "--tolerance"), (args.sigmas, "--sigmas")):
+        if value is not None and not value >= 0:
+            raise UsageError(f"{what}: must be a non-negative number, got {value}")
+    if args.tolerance is not None and args.tolerance >= 1:
+        raise UsageError(f"--tolerance: must be below 1 (a fraction), got {args.tolerance}")
+    outputs = [scenario.output.trace, scenario.output.json, scenario.output.heatmap]
+    if args.save_baseline:
+        outputs.append(Path(args.save_baseline))
+    for path in outputs:
+        if path is not None:
+            _check_writable(path)
+    try:
+        with _input_stage():
+            setup = runner.prepare(scenario)
+    except ScenarioError as err:
+        # Too many agents for the map: blame the flag that made it so, if any.
+        flag = "--agents" if args.agents is not None else "--map" if args.map else None
+        if err.table == "agents" and flag is not None:
+            raise UsageError(f"{flag}: {err.reason}") from None
+        raise
+    if baseline is not None:
+        reason = runner.baseline_mismatch(runner.describe(scenario, setup), baseline)
+        if reason is not None:
+            raise UsageError(f"--baseline {args.baseline}: {reason}")
+
+    keep_trace = scenario.output.trace is not None
+    summary = runner.run_scenario(
+        scenario,
+        progress=not args.quiet,
+        keep_trace_of_first_seed=keep_trace,
+        setup=setup,
+    )
+    first = summary["first_seed"]
+    out = sys.stdout
+    if not args.quiet:
+        print(format_summary(summary), file=out)
+    written = []
+    if scenario.output.trace is not None:
+        from sjrl.trace import write_trace
+
+        written.append(("trace", write_trace(first["trace"], scenario.output.trace)))
+    if scenario.output.json is not None:
+        _write_json(scenario.output.json, runner.summary_json(summary))
+        written.append(("summary", scenario.output.json))
+    if scenario.output.heatmap is not None:
+        from sjrl.metrics import wait_heatmap
+
+        path = wait_heatmap(
+            setup.map,
+            first["wait_count"],
+            scenario.output.heatmap,
+            model=scenario.model,
+            planner=scenario.planner.name,
+        )
+        written.append(("heatmap", path))
+
+    code = EXIT_OK
+    if baseline is not None:
+        result = runner.check_baseline(summary, baseline, args.tolerance, args.sigmas)
+        print(result.line, file=out)
+        code = EXIT_OK if result.passed else EXIT_GATE
+    if args.save_baseline:
+        document = runner.make_baseline(
+            summary,
+            relative=runner.DEFAULT_RELATIVE if args.tolerance is None else args.tolerance,
+            sigmas=runner.DEFAULT_SIGMAS if args.sigmas is None else args.sigmas,
+        )
+        _write_json(Path(args.save_baseline), document)
+        written.append(("baseline", Path(args.save_baseline)))
+    if not args.quiet:
+        for what, path in written:
+            print(f"wrote {what}: {path}", file=out)
+    return code
+
+
+def cmd_map(args: argparse.Namespace) -> int:
+    from sjrl.grid import load_map
+
+    with _input_stage():
+        m = load_map(args.spec)
+    print("\n".join(m.grid_lines()) if args.plain else m.render())
+    print(
+        f"{m.name}: {m.height}x{m.width}, {m.num_vertices} free cells, "
+        f"{m.endpoints.size} endpoints (E), {m.stations.size} stations (S)"
+    )
+    return EXIT_OK
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from sjrl.trace import read_trace
+    from sjrl.validate import trace_violations
+
+    if args.limit < 1:
+        raise UsageError(f"--limit: must be a positive integer, got {args.limit}")
+    with _input_stage():
+        trace = read_trace(args.trace)
+    # One more than printed, so that "and more" is honest.
+    try:
+        violations = trace_violations(trace, limit=args.limit + 1)
+    except (TypeError, KeyError, IndexError) as err:
+        # Content of the wrong type or out of range that the checker did not anticipate:
+        # the trace is invalid either way, and a CI job needs exit 1, not a traceback.
+        violations = [f"malformed trace: {type(err).__name__}: {err}"]
+    if not violations:
+        print(
+            f"OK: {trace['num_agents']} agents, {trace['steps']} steps, "
+            f"throughput {float(trace['throughput']):.4f}"
+        )
+        return EXIT_OK
+    more = " (and more)" if len(violations) > args.limit else ""
+    print(f"INVALID: {args.trace}: first {min(len(violations), args.limit)} violations{more}:")
+    for line in violations[: args.limit]:
+        print(f"  {line}")
+    return EXIT_INVALID
+
+
+# Output helpers -------------------------------------------------------------------------
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """The table `sjrl run` prints: one row per seed and a mean ± std row."""
+    head = (
+        f"{summary['scenario']}: {summary['map']} ({summary['height']}x{summary['width']}, "
+        f"{summary['free_cells']} free), model {summary['model']}, planner "
+        f"{summary['planner']}, guidance {Path(summary['guidance']).name}, "
+        f"{summary['agents']} agents, {summary['steps']} steps"
+    )
+    columns = [
+        ("throughput", "throughput", "{:.4f}"),
+        ("finished", "finished", "{:.0f}"),
+        ("planner_ms_per_step", "planner ms/step", "{:.3f}"),
+        ("wait_fraction", "wait frac", "{:.4f}"),
+        ("mpd", "MPD", "{:.2f}"),
+    ]
+    rows = [["seed", *(title for _, title, _ in columns)]]
+    for i, seed in enumerate(summary["seeds"]):
+        rows.append([str(seed), *(fmt.format(summary[k]["per_seed"][i]) for k, _, fmt in columns)])
+    if len(summary["seeds"]) > 1:
+        rows.append(
+            [
+                "mean ± std",
+                *(
+                    f"{fmt.format(summary[k]['mean'])} ± {fmt.format(summary[k]['std'])}"
+                    if k != "finished"
+                    else f"{summary[k]['mean']:.1f} ± {summary[k]['std']:.1f}"
+                    for k, _, fmt in columns
+                ),
+            ]
+        )
+    widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
+    lines = [head]
+    for k, row in enumerate(rows):
+        lines.append("  ".join(cell.rjust(w) for cell, w in zip(row, widths, strict=True)))
+        if k == 0 or (k == len(rows) - 2 and len(summary["seeds"]) > 1):
+            lines.append("  ".join("-" * w for w in widths))
+    cache = "cached" if summary["heuristic_cached"] else f"{summary['heuristic_s']:.2f} s"
+    lines.append(
+        f"heuristic: {cache}; wall {summary['total_wall_s']:.2f} s on "
+        f"{summary['jobs']} process{'es' if summary['jobs'] > 1 else ''}"
+    )
+    return "\n".join(lines)
+
+
+def _check_writable(path: Path) -> None:
+    """Fail early (before the run) when an output cannot be written."""
+    if path.is_dir():
+        raise UsageError(f"output path is a directory: {path}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"cannot create folder for {path}: {err.strerror}") from None
+
+
+def _write_json(path: Path, document: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(document, indent=2) + "\n")
+
+
+# Entry point ----------------------------------------------------------------------------
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code (the console script exits with it)."""
+    from sjrl.grid import MapError
+    from sjrl.guidance import GuidanceError
+    from sjrl.runner import BaselineError
+    from sjrl.scenario import ScenarioError
+
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as err:
+        return _fail(str(err))
+    except SystemExit as exit_:  # --help and --version
+        return int(exit_.code or 0)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        return int(args.func(args))
+    except (UsageError, ScenarioError, MapError, GuidanceError, BaselineError) as err:
+        return _fail(str(err))
+    except OSError as err:
+        # Files that cannot be read or written: the environment, not a bug.
+        where = f": {err.filename}" if err.filename else ""
+        return _fail(f"{err.strerror or err}{where}")
+    except KeyboardInterrupt:
+        return _fail("interrupted", code=130)
+
+
+@contextlib.contextmanager
+def _input_stage():
+    """Turn ValueErrors of input handling (reading maps, traces, guidance) into UsageError.
+
+    Only around code that reads user input: a ValueError elsewhere (e.g. an IllegalMove
+    from a planner) is a bug and keeps its traceback.
+    """
+    from sjrl.grid import MapError
+    from sjrl.guidance import GuidanceError
+    from sjrl.scenario import ScenarioError
+
+    try:
+        yield
+    except (ScenarioError, MapError, GuidanceError):
+        raise  # already input errors, reported by main()
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+
+
+def _fail(message: str, code: int = EXIT_USAGE) -> int:
+    print(f"sjrl: error: {' '.join(message.split())}", file=sys.stderr)
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,440 @@
+"""Headless runs of a scenario: one simulation per seed, figures per seed and over seeds.
+
+:func:`prepare` turns a scenario into a map, a guidance graph and a heuristic table (and
+is where input problems surface); :func:`run_seed` runs one seed; :func:`run_scenario`
+runs every seed (in parallel processes when ``jobs > 1``) and returns the summary that
+``sjrl run --json`` writes (fields documented in docs/cli.md). The throughput gate
+(:func:`make_baseline`, :func:`check_baseline`) compares a summary with a stored one.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import sjrl
+from sjrl.grid import Map, load_map
+from sjrl.guidance import HeuristicTable, cost_digest, resolve
+from sjrl.kinematics import get_model
+from sjrl.metrics import mean_pairwise_distance, seed_stats
+from sjrl.planners import make_planner
+from sjrl.scenario import Scenario, check_agents_fit
+from sjrl.world import World
+
+CACHE_ENV = "SJRL_CACHE_DIR"
+"""Environment variable naming the heuristic cache folder; empty disables the cache."""
+
+# Per-seed figures that the summary reports as {mean, std, per_seed}, in table order.
+SEED_FIGURES = ("throughput", "finished", "planner_ms_per_step", "wait_fraction", "mpd", "wall_s")
+
+# On Linux workers are forked: they inherit the imported modules and numba's compiled
+# planners instead of importing them again. Measured (2 seeds x 1 step, 2 jobs, total
+# wall): fork 0.23-0.33 s, forkserver 1.1-2.4 s, spawn 1.3-2.6 s. Fork also spares library
+# callers the `if __name__ == "__main__"` guard. It is safe here because the parent holds
+# no threads when the pool starts (ProcessPoolExecutor forks all workers at the first
+# submit, and the progress bar is created after that). Elsewhere (macOS system
+# frameworks are not fork-safe) the platform's default is used.
+_START_METHOD = "fork" if sys.platform.startswith("linux") else None
+
+
+def cache_dir() -> Path | None:
+    """Where heuristic tables are cached between runs, or None when caching is off.
+
+    ``$SJRL_CACHE_DIR`` if set (an empty value disables the cache), else
+    ``$XDG_CACHE_HOME/sjrl``, else ``~/.cache/sjrl``.
+    """
+    if CACHE_ENV in os.environ:
+        value = os.environ[CACHE_ENV]
+        return Path(value).expanduser() if value else None
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "sjrl"
+
+
+@dataclass(frozen=True)
+class Setup:
+    """What every seed of a scenario shares: the map, guidance and heuristic table.
+
+    ``heuristic_s`` is the time spent computing the table at construction (0 when it was
+    read from the cache, then ``heuristic_cached`` is True).
+    """
+
+    map: Map
+    guidance: np.ndarray
+    heuristic: HeuristicTable
+    heuristic_s: float
+    heuristic_cached: bool
+    prepare_s: float = 0.0
+
+
+def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
+    """Load the map, check that the agents fit, resolve the guidance, build the heuristic.
+
+    With ``warm_up`` one throwaway timestep is planned, so that the first seed's planner
+    time does not include loading the compiled planners. Raises ScenarioError, MapError
+    or GuidanceError (all ValueError) for bad inputs.
+    """
+    start = time.perf_counter()
+    grid_map = load_map(scenario.map.spec())
+    check_agents_fit(scenario, grid_map.num_vertices)
+    # Scenario paths are resolved already, so no base folder is needed here.
+    guidance = resolve(str(scenario.planner.guidance), grid_map)
+    rotations = get_model(scenario.model).rotates
+    heuristic = HeuristicTable(grid_map, guidance, rotations, cache_dir=cache_dir())
+    heuristic_s = heuristic.build_seconds
+    if warm_up:
+        _warm_up(scenario, grid_map, guidance, heuristic)
+    return Setup(
+        map=grid_map,
+        guidance=guidance,
+        heuristic=heuristic,
+        heuristic_s=heuristic_s,
+        heuristic_cached=heuristic.from_cache,
+        prepare_s=time.perf_counter() - start,
+    )
+
+
+def _warm_up(scenario: Scenario, grid_map: Map, guidance: np.ndarray, heuristic) -> None:
+    """Plan one throwaway timestep so that loading numba's compiled planners (~0.3 s)
+    is not billed to the first seed's planner time. Touches no state a run uses."""
+    world = World(grid_map, scenario.model, scenario.agents.count, 0, scenario.agents.tasks)
+    make_planner(scenario.planner.name, world, heuristic, guidance, 0).plan(world)
+
+
+def run_seed(
+    scenario: Scenario,
+    seed: int,
+    *,
+    setup: Setup | None = None,
+    keep_trace: bool = False,
+    on_step: Callable[[], None] | None = None,
+) -> dict[str, Any]:
+    """Run one seed of a scenario for ``scenario.run.steps`` timesteps.
+
+    ``setup`` shares a map and heuristic table between seeds (built here when None).
+    ``on_step`` is called after every timestep (progress bars). Returns a dict with
+    ``seed``, ``throughput``, ``finished`` (goals), ``planner_ms_per_step`` (mean time in
+    ``plan()``), ``planner_ms_max`` (slowest step), ``heuristic_s`` (seconds spent
+    computing heuristic tables for this seed: construction when this call built the table,
+    plus goals computed on demand during the run), ``heuristic_cached``, ``wall_s`` (the
+    whole call), ``wait_fraction``, ``mpd`` and ``wait_count`` (``[V]`` list); with
+    ``keep_trace`` also ``trace``, the lmapf-trace/1 document.
+    """
+    start = time.perf_counter()
+    if setup is None:
+        setup = prepare(scenario)
+        heuristic_before, cached = 0.0, setup.heuristic_cached
+    else:
+        heuristic_before, cached = setup.heuristic.build_seconds, True
+    world = World(setup.map, scenario.model, scenario.agents.count, seed, scenario.agents.tasks)
+    planner = make_planner(scenario.planner.name, world, setup.heuristic, setup.guidance, seed)
+    step_s = np.empty(scenario.run.steps, dtype=np.float64)
+    for t in range(scenario.run.steps):
+        t0 = time.perf_counter()
+        actions = planner.plan(world)
+        step_s[t] = time.perf_counter() - t0
+        world.step(actions)
+        if on_step is not None:
+            on_step()
+    positions, _ = world.history
+    result: dict[str, Any] = {
+        "seed": seed,
+        "throughput": world.throughput,
+        "finished": world.finished,
+        "planner_ms_per_step": float(step_s.mean() * 1e3),
+        "planner_ms_max": float(step_s.max() * 1e3),
+        "heuristic_s": setup.heuristic.build_seconds - heuristic_before,
+        "heuristic_cached": cached,
+        "wait_fraction": world.wait_fraction(),
+        "mpd": mean_pairwise_distance(setup.map.cells[positions]),
+        "wait_count": world.wait_count.tolist(),
+    }
+    if keep_trace:
+        result["trace"] = world.to_trace()
+    result["wall_s"] = time.perf_counter() - start
+    return result
+
+
+def _run_seed_job(scenario: Scenario, seed: int, keep_trace: bool) -> dict[str, Any]:
+    """Worker entry point (module level so that a process pool can pickle it)."""
+    return run_seed(scenario, seed, keep_trace=keep_trace)
+
+
+def run_scenario(
+    scenario: Scenario,
+    jobs: int | None = None,
+    progress: bool = False,
+    keep_trace_of_first_seed: bool = False,
+    setup: Setup | None = None,
+) -> dict[str, Any]:
+    """Run every seed of ``scenario`` and return the run summary (docs/cli.md).
+
+    ``jobs`` processes run seeds in parallel (default: the scenario's ``[run] jobs``;
+    never more processes than seeds). ``progress`` shows a tqdm bar on stderr when it is
+    a terminal: over timesteps in one process, over seeds in parallel. Per-seed results
+    keep the scenario's seed order whatever the number of jobs, and are the same with any
+    number of jobs. The summary holds ``"first_seed"`` (the first seed's full result,
+    with ``wait_count`` and, if ``keep_trace_of_first_seed``, ``trace``); it is not part
+    of the JSON summary, see :func:`summary_json`.
+    """
+    start = time.perf_counter()
+    seeds = list(scenario.run.seeds)
+    jobs = min(scenario.run.jobs if jobs is None else jobs, len(seeds))
+    if jobs < 1:
+        raise ValueError(f"jobs must be a positive integer, got {jobs}")
+    given = setup is not None
+    if setup is None:
+        setup = prepare(scenario)
+    show = progress and sys.stderr.isatty()
+    keep = [keep_trace_of_first_seed and i == 0 for i in range(len(seeds))]
+    if jobs == 1:
+        results = _run_sequential(scenario, seeds, keep, setup, show)
+    else:
+        results = _run_parallel(scenario, seeds, keep, jobs, show)
+    summary = _summarize(scenario, setup, results, jobs)
+    # With a setup passed in, its preparation belongs to this run's wall time too.
+    summary["total_wall_s"] = time.perf_counter() - start + (setup.prepare_s if given else 0.0)
+    summary["first_seed"] = results[0]
+    return summary
+
+
+def _run_sequential(scenario, seeds, keep, setup, show) -> list[dict[str, Any]]:
+    bar = None
+    if show:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(seeds) * scenario.run.steps, unit="step", file=sys.stderr)
+    results = []
+    try:
+        for seed, keep_trace in zip(seeds, keep, strict=True):
+            if bar is not None:
+                bar.set_description(f"seed {seed}")
+            on_step = None if bar is None else bar.update
+            results.append(
+                run_seed(scenario, seed, setup=setup, keep_trace=keep_trace, on_step=on_step)
+            )
+    finally:
+        if bar is not None:
+            bar.close()
+    return results
+
+
+def _run_parallel(scenario, seeds, keep, jobs, show) -> list[dict[str, Any]]:
+    context = multiprocessing.get_context(_START_METHOD)
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        futures = [
+            pool.submit(_run_seed_job, scenario, seed, keep_trace)
+            for seed, keep_trace in zip(seeds, keep, strict=True)
+        ]
+        if show:
+            from concurrent.futures import as_completed
+
+            from tqdm import tqdm
+
+            for _ in tqdm(
+                as_completed(futures),
+                total=len(futures),
+                unit="seed",
+                desc=f"{len(seeds)} seeds on {jobs} processes",
+                file=sys.stderr,
+            ):
+                pass
+        return [f.result() for f in futures]
+
+
+def describe(scenario: Scenario, setup: Setup) -> dict[str, Any]:
+    """The configuration part of a run summary (everything but the measured figures)."""
+    m = setup.map
+    return {
+        "sjrl_version": sjrl.__version__,
+        "scenario": scenario.name,
+        "scenario_file": None if scenario.path is None else str(scenario.path),
+        "map": m.name,
+        "map_source": scenario.map.spec(),
+        "map_digest": m.digest(),
+        "height": m.height,
+        "width": m.width,
+        "free_cells": m.num_vertices,
+        "model": scenario.model,
+        "planner": scenario.planner.name,
+        "guidance": str(scenario.planner.guidance),
+        "guidance_digest": cost_digest(setup.guidance),
+        "tasks": str(scenario.agents.tasks),
+        "agents": scenario.agents.count,
+        "steps": scenario.run.steps,
+        "seeds": list(scenario.run.seeds),
+    }
+
+
+def _summarize(
+    scenario: Scenario, setup: Setup, results: list[dict[str, Any]], jobs: int
+) -> dict[str, Any]:
+    summary = describe(scenario, setup)
+    summary["jobs"] = jobs
+    for key in SEED_FIGURES:
+        summary[key] = seed_stats([r[key] for r in results])
+    summary["planner_ms_max"] = max(r["planner_ms_max"] for r in results)
+    summary["heuristic_s"] = setup.heuristic_s + sum(r["heuristic_s"] for r in results)
+    summary["heuristic_cached"] = setup.heuristic_cached
+    summary["heuristic_mode"] = "all-goals" if setup.heuristic.all_goals else "on-demand"
+    return summary
+
+
+def summary_json(summary: dict[str, Any]) -> dict[str, Any]:
+    """The summary without the in-memory extras (``first_seed``), ready for json.dump."""
+    return {k: v for k, v in summary.items() if k != "first_seed"}
+
+
+# Throughput gate ------------------------------------------------------------------------
+
+DEFAULT_RELATIVE = 0.05
+DEFAULT_SIGMAS = 3.0
+BASELINE_FORMAT = "sjrl-baseline/1"
+
+# What must agree between a run and its baseline for the comparison to mean anything.
+# Map and guidance are compared by content, so that moving a file changes nothing.
+BASELINE_KEYS = ("map_digest", "model", "planner", "guidance_digest", "agents", "steps", "seeds")
+
+
+class BaselineError(ValueError):
+    """A baseline file that cannot be read, or belongs to another configuration."""
+
+
+def make_baseline(
+    summary: dict[str, Any], relative: float = DEFAULT_RELATIVE, sigmas: float = DEFAULT_SIGMAS
+) -> dict[str, Any]:
+    """The baseline document for a run summary, with its gate tolerance."""
+    _check_tolerance(relative, sigmas, "tolerance")
+    return {
+        "format": BASELINE_FORMAT,
+        "sjrl_version": summary["sjrl_version"],
+        "scenario": summary["scenario"],
+        "map": summary["map"],
+        "map_digest": summary["map_digest"],
+        "model": summary["model"],
+        "planner": summary["planner"],
+        "guidance": summary["guidance"],
+        "guidance_digest": summary["guidance_digest"],
+        "agents": summary["agents"],
+        "steps": summary["steps"],
+        "seeds": list(summary["seeds"]),
+        "throughput": dict(summary["throughput"]),
+        "tolerance": {"relative": float(relative), "sigmas": float(sigmas)},
+    }
+
+
+def read_baseline(path: str | Path) -> dict[str, Any]:
+    """Read a baseline file; BaselineError naming the file if it is not one."""
+    import json
+
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise BaselineError(f"baseline file not found: {path}") from None
+    except OSError as err:
+        raise BaselineError(f"{path}: cannot read baseline ({err.strerror})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise BaselineError(f"{path}: not a JSON baseline file ({err})") from None
+    try:
+        if data["format"] != BASELINE_FORMAT:
+            raise BaselineError(f"{path}: format {data['format']!r}, expected {BASELINE_FORMAT!r}")
+        for key in BASELINE_KEYS:
+            data[key]  # noqa: B018 - presence check
+        mean = float(data["throughput"]["mean"])
+        std = float(data["throughput"]["std"])
+        relative = float(data["tolerance"]["relative"])
+        sigmas = float(data["tolerance"]["sigmas"])
+    except (KeyError, TypeError, ValueError) as err:
+        if isinstance(err, BaselineError):
+            raise
+        raise BaselineError(f"{path}: not a baseline file (missing or bad {err})") from None
+    if not (np.isfinite(mean) and np.isfinite(std) and std >= 0):
+        raise BaselineError(f"{path}: throughput mean/std must be finite, std >= 0")
+    _check_tolerance(relative, sigmas, f"{path}: tolerance")
+    return data
+
+
+def _check_tolerance(relative: float, sigmas: float, where: str) -> None:
+    if not (np.isfinite(relative) and 0 <= relative < 1):
+        raise BaselineError(f"{where}: relative tolerance must be in [0, 1), got {relative}")
+    if not (np.isfinite(sigmas) and sigmas >= 0):
+        raise BaselineError(f"{where}: sigmas must be a non-negative number, got {sigmas}")
+
+
+def baseline_mismatch(summary: dict[str, Any], baseline: dict[str, Any]) -> str | None:
+    """Why a run cannot be compared with a baseline (a one-line reason), or None."""
+    differ = []
+    for key in BASELINE_KEYS:
+        ours, theirs = summary[key], baseline[key]
+        if key == "seeds":
+            ours, theirs = list(ours), list(theirs)
+        if ours != theirs:
+            if key == "map_digest":
+                differ.append(f"map {summary['map']} vs {baseline.get('map', '?')} (other cells)")
+            elif key == "guidance_digest":
+                differ.append(
+                    f"guidance {summary['guidance']} vs {baseline.get('guidance', '?')} "
+                    "(other edge costs)"
+                )
+            else:
+                differ.append(f"{key} {ours} vs {theirs}")
+    if not differ:
+        return None
+    return "run and baseline differ in configuration: " + "; ".join(differ)
+
+
+@dataclass(frozen=True)
+class GateResult:
+    """The outcome of the throughput gate; ``line`` is the one-line PASS/FAIL report."""
+
+    passed: bool
+    mean: float
+    baseline_mean: float
+    threshold: float
+    line: str
+
+
+def check_baseline(
+    summary: dict[str, Any],
+    baseline: dict[str, Any],
+    relative: float | None = None,
+    sigmas: float | None = None,
+) -> GateResult:
+    """Compare a run's mean throughput with a baseline's (same configuration assumed).
+
+    The run fails when its mean throughput falls below the baseline mean by more than
+    the relative tolerance AND by more than ``sigmas`` baseline standard deviations over
+    seeds: ``mean < baseline_mean - max(relative * baseline_mean, sigmas * baseline_std)``.
+    Both must be exceeded so that neither seed-to-seed noise (large std) nor a tiny
+    relative wobble on a very stable run trips the gate; with one seed (std 0) the
+    relative tolerance alone decides. ``relative`` and ``sigmas`` override the stored
+    tolerance.
+    """
+    tol = baseline["tolerance"]
+    relative = float(tol["relative"] if relative is None else relative)
+    sigmas = float(tol["sigmas"] if sigmas is None else sigmas)
+    _check_tolerance(relative, sigmas, "tolerance")
+    base_mean = float(baseline["throughput"]["mean"])
+    base_std = float(baseline["throughput"]["std"])
+    mean = float(summary["throughput"]["mean"])
+    allowed = max(relative * base_mean, sigmas * base_std)
+    threshold = base_mean - allowed
+    # A hair of slack so that float round-off of an identical run never fails.
+    passed = mean >= threshold - 1e-9
+    change = (mean - base_mean) / base_mean * 100 if base_mean else 0.0
+    line = (
+        f"{'PASS' if passed else 'FAIL'}: throughput {mean:.4f} vs baseline {base_mean:.4f} "
+        f"({change:+.2f}%); fails below {threshold:.4f} "
+        f"(drop must exceed both {relative:.1%} = {relative * base_mean:.4f} "
+        f"and {sigmas:g} std = {sigmas * base_std:.4f})"
+    )
+    return GateResult(passed, mean, base_mean, threshold, line)

@@ -101,7 +101,7 @@ def wait_heatmap(
     norm = LogNorm(vmin=1.0, vmax=max(top, 10.0)) if scale == "log" else Normalize(0.0, top)
 
     aspect = map.width / map.height
-    fig = Figure(figsize=(min(4.0 + 5.0 * aspect, 16.0), 5.0), layout="constrained")
+    fig = Figure(figsize=(min(1.5 + 4.5 * aspect, 16.0), 5.0), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     background = ListedColormap(["white", "black"])

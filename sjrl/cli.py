@@ -148,6 +148,16 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     o.add_argument(
         "--heatmap", metavar="PATH.png", help="draw the FIRST seed's per-vertex wait heatmap"
     )
+    o.add_argument(
+        "--poses",
+        metavar="PATH.npz",
+        help="physics: write the FIRST seed's pose log (t[K], pose[K, N, 3], radius, cell)",
+    )
+    o.add_argument(
+        "--record",
+        metavar="PATH.rrd",
+        help="physics: write the FIRST seed's rerun recording (open it with `rerun PATH.rrd`)",
+    )
     gate = p.add_argument_group("throughput gate")
     gate.add_argument(
         "--baseline",
@@ -252,6 +262,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         trace=args.trace,
         json=args.json,
         heatmap=args.heatmap,
+        poses=args.poses,
+        record=args.record,
     )
     # Read everything that can be wrong before spending minutes on a run.
     baseline = runner.read_baseline(args.baseline) if args.baseline else None
@@ -260,7 +272,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise UsageError(f"{what}: must be a non-negative number, got {value}")
     if args.tolerance is not None and args.tolerance >= 1:
         raise UsageError(f"--tolerance: must be below 1 (a fraction), got {args.tolerance}")
-    outputs = [scenario.output.trace, scenario.output.json, scenario.output.heatmap]
+    out_spec = scenario.output
+    outputs = [out_spec.trace, out_spec.json, out_spec.heatmap, out_spec.poses, out_spec.record]
     if args.save_baseline:
         outputs.append(Path(args.save_baseline))
     for path in outputs:
@@ -280,7 +293,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         if reason is not None:
             raise UsageError(f"--baseline {args.baseline}: {reason}")
 
-    keep_trace = scenario.output.trace is not None
+    if scenario.execution.mode != "physics" and (out_spec.poses or out_spec.record):
+        raise UsageError("--poses and --record need [execution] mode = \"physics\"")
+    # The first seed keeps its trace when any per-run file is asked for.
+    keep_trace = any(p is not None for p in (out_spec.trace, out_spec.poses, out_spec.record))
     summary = runner.run_scenario(
         scenario,
         progress=not args.quiet,
@@ -310,6 +326,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             planner=scenario.planner.name,
         )
         written.append(("heatmap", path))
+    for what in ("poses", "record"):
+        if getattr(out_spec, what) is not None:
+            written.append((what, getattr(out_spec, what)))
 
     code = EXIT_OK
     if baseline is not None:
@@ -410,11 +429,40 @@ def format_summary(summary: dict[str, Any]) -> str:
         lines.append("  ".join(cell.rjust(w) for cell, w in zip(row, widths, strict=True)))
         if k == 0 or (k == len(rows) - 2 and len(summary["seeds"]) > 1):
             lines.append("  ".join("-" * w for w in widths))
+    if "physical" in summary:
+        lines.append(format_physical(summary))
     cache = "cached" if summary["heuristic_cached"] else f"{summary['heuristic_s']:.2f} s"
     lines.append(
         f"heuristic: {cache}; wall {summary['total_wall_s']:.2f} s on "
         f"{summary['jobs']} process{'es' if summary['jobs'] > 1 else ''}"
     )
+    return "\n".join(lines)
+
+
+PHYSICAL_COLUMNS = (
+    ("goals_per_min", "goals/min", "{:.2f}"),
+    ("throughput_per_nominal_step", "goals/nominal step", "{:.3f}"),
+    ("executed_over_planned", "executed/planned", "{:.3f}"),
+    ("min_clearance_m", "min clearance m", "{:.3f}"),
+    ("contacts", "contacts", "{:.0f}"),
+    ("near_misses", "near misses", "{:.0f}"),
+    ("realtime_factor", "x real time", "{:.1f}"),
+)
+
+
+def format_physical(summary: dict[str, Any]) -> str:
+    """The physical-execution part of the `sjrl run` table (mean ± std over seeds)."""
+    phys = summary["physical"]
+    ex, robot, dist = summary["execution"], summary["robot"], summary["disturbance"]
+    lines = [
+        f"physics: {robot['fidelity']} robots ({robot['preset']}), dispatch {ex['dispatch']}, "
+        f"lead {ex['lead']}, disturbance {dist['level']}"
+    ]
+    for key, title, fmt in PHYSICAL_COLUMNS:
+        value = phys[key]
+        lines.append(
+            f"  {title:>20}: {fmt.format(value['mean'])} ± {fmt.format(value['std'])}"
+        )
     return "\n".join(lines)
 
 

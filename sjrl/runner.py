@@ -137,13 +137,33 @@ def run_seed(
     world = World(setup.map, scenario.model, scenario.agents.count, seed, scenario.agents.tasks)
     planner = make_planner(scenario.planner.name, world, setup.heuristic, setup.guidance, seed)
     step_s = np.empty(scenario.run.steps, dtype=np.float64)
-    for t in range(scenario.run.steps):
+
+    def plan_step() -> np.ndarray:
+        """Plan and commit one timestep; the agents that finished a goal."""
         t0 = time.perf_counter()
         actions = planner.plan(world)
-        step_s[t] = time.perf_counter() - t0
-        world.step(actions)
+        step_s[world.t] = time.perf_counter() - t0
+        arrived = world.step(actions)
         if on_step is not None:
             on_step()
+        return arrived
+
+    physical = None
+    if scenario.execution.mode == "physics":
+        # The one place where sjrl reaches the physics package, and only when asked to.
+        from physics.executor import execute
+
+        physical = execute(
+            scenario,
+            world,
+            plan_step,
+            seed,
+            poses_path=scenario.output.poses if keep_trace else None,
+            record_path=scenario.output.record if keep_trace else None,
+        )
+    else:
+        for _ in range(scenario.run.steps):
+            plan_step()
     positions, _ = world.history
     result: dict[str, Any] = {
         "seed": seed,
@@ -157,6 +177,8 @@ def run_seed(
         "mpd": mean_pairwise_distance(setup.map.cells[positions]),
         "wait_count": world.wait_count.tolist(),
     }
+    if physical is not None:
+        result["physical"] = physical
     if keep_trace:
         result["trace"] = world.to_trace()
     result["wall_s"] = time.perf_counter() - start
@@ -285,6 +307,16 @@ def _summarize(
     summary["heuristic_s"] = setup.heuristic_s + sum(r["heuristic_s"] for r in results)
     summary["heuristic_cached"] = setup.heuristic_cached
     summary["heuristic_mode"] = "all-goals" if setup.heuristic.all_goals else "on-demand"
+    if "physical" in results[0]:
+        summary["execution"] = scenario.to_dict()["execution"]
+        summary["robot"] = scenario.to_dict()["robot"]
+        summary["disturbance"] = scenario.to_dict()["disturbance"]
+        physical = [r["physical"] for r in results]
+        summary["physical"] = {
+            key: (seed_stats([p[key] for p in physical])
+                  if isinstance(value, int | float) and not isinstance(value, bool) else value)
+            for key, value in physical[0].items()
+        }
     return summary
 
 

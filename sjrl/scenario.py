@@ -36,7 +36,25 @@ DEFAULT_MODEL = "r2"
 DEFAULT_STEPS = 512
 TASKS_UNIFORM = "uniform"
 GUIDANCE_NAMED = ("uniform", "expert")
-EXECUTION_MODES = ("grid",)
+EXECUTION_MODES = ("grid", "physics")
+DISPATCH_MODES = ("adg", "timed")
+DEFAULT_LEAD = 10
+ROBOT_PRESETS = ("default", "smart")
+FIDELITIES = ("planar", "wheels")
+# [robot] keys that override a preset's numbers (metres, seconds, radians); the names are
+# the fields of physics.robot.RobotParams.
+ROBOT_NUMBERS = (
+    "cell", "radius", "wheel_radius", "track", "v_max", "a_max", "jerk_max",
+    "yaw_rate_max", "yaw_acc_max", "yaw_jerk_max", "physics_dt", "control_dt",
+    "pos_tol", "yaw_tol",
+)
+DISTURBANCE_LEVELS = ("none", "delay10", "delay30", "low", "medium", "high")
+# [disturbance] keys that override a level's numbers (fields of
+# physics.disturbances.DisturbanceParams); probabilities in [0, 1], the rest >= 0.
+DISTURBANCE_NUMBERS = (
+    "delay_prob", "delay_min", "delay_max", "speed_min", "speed_max",
+    "stop_rate", "stop_min", "stop_max", "wheel_noise",
+)
 
 # Keys per table, in documentation order (also the order of "valid: ..." hints).
 TABLES: dict[str, tuple[str, ...]] = {
@@ -45,14 +63,14 @@ TABLES: dict[str, tuple[str, ...]] = {
     "model": ("name",),
     "planner": ("name", "guidance", "checkpoint"),
     "run": ("steps", "seeds", "jobs"),
-    "execution": ("mode",),
-    "output": ("trace", "json", "heatmap"),
+    "execution": ("mode", "dispatch", "lead"),
+    "robot": ("preset", "fidelity", "merge_forward", *ROBOT_NUMBERS),
+    "disturbance": ("level", *DISTURBANCE_NUMBERS),
+    "output": ("trace", "json", "heatmap", "poses", "record"),
 }
 # Tables and keys that later issues will add; naming them gets "not supported yet"
 # rather than "unknown", so a user knows the spelling is right.
-RESERVED_TABLES = ("robot", "disturbance", "train")
-RESERVED_KEYS = {"execution": ("lead",)}
-PHYSICS_MODES = ("physics", "adg", "timed")
+RESERVED_TABLES = ("train",)
 
 
 class ScenarioError(ValueError):
@@ -296,16 +314,74 @@ class RunSpec:
 
 @dataclass(frozen=True)
 class ExecutionSpec:
-    """How plans are executed: on the grid (physics execution comes later)."""
+    """How plans are executed: on the grid, or by MuJoCo robots through the ADG.
+
+    ``dispatch`` (physics only): ``adg`` starts an action when its dependencies have
+    finished, ``timed`` at its nominal clock time whatever happened before. ``lead``: how
+    many timesteps the planner may run ahead of the slowest robot.
+    """
 
     mode: str = "grid"
+    dispatch: str = "adg"
+    lead: int = DEFAULT_LEAD
 
     def __post_init__(self) -> None:
-        if self.mode in PHYSICS_MODES:
-            raise ScenarioError(
-                "physics execution is not available yet", table="execution", key="mode"
-            )
         _choice(self.mode, EXECUTION_MODES, "execution", "mode")
+        _choice(self.dispatch, DISPATCH_MODES, "execution", "dispatch")
+        _positive_int(self.lead, "execution", "lead")
+
+
+def _numbers(values: Mapping[str, Any], table: str) -> dict[str, float]:
+    """Check that every override is a finite number >= 0 (probabilities also <= 1)."""
+    out = {}
+    for key, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise ScenarioError(f"must be a number, got {_show(value)}", table=table, key=key)
+        if not 0 <= float(value) < float("inf"):
+            raise ScenarioError(
+                f"must be a finite number >= 0, got {_show(value)}", table=table, key=key
+            )
+        if key.endswith("_prob") and value > 1:
+            raise ScenarioError(f"must be in [0, 1], got {_show(value)}", table=table, key=key)
+        out[key] = float(value)
+    return out
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """The robots of physical execution: a preset, a fidelity and per-field overrides."""
+
+    preset: str = "default"
+    fidelity: str = "planar"
+    merge_forward: bool | None = None  # None: the preset's choice
+    overrides: tuple[tuple[str, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        _choice(self.preset, ROBOT_PRESETS, "robot", "preset")
+        _choice(self.fidelity, FIDELITIES, "robot", "fidelity")
+        if self.merge_forward is not None and not isinstance(self.merge_forward, bool):
+            raise ScenarioError(
+                f"must be true or false, got {_show(self.merge_forward)}",
+                table="robot",
+                key="merge_forward",
+            )
+        for key, value in self.overrides:
+            if key not in ROBOT_NUMBERS:
+                raise ScenarioError("unknown key", table="robot", key=key)
+            if value <= 0:
+                raise ScenarioError(f"must be positive, got {_show(value)}", table="robot", key=key)
+
+
+@dataclass(frozen=True)
+class DisturbanceSpec:
+    """Seeded disturbances of physical execution: a named level and per-field overrides."""
+
+    level: str = "none"
+    overrides: tuple[tuple[str, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        _choice(self.level, DISTURBANCE_LEVELS, "disturbance", "level")
+        _numbers(dict(self.overrides), "disturbance")
 
 
 @dataclass(frozen=True)
@@ -315,6 +391,8 @@ class OutputSpec:
     trace: Path | None = None
     json: Path | None = None
     heatmap: Path | None = None
+    poses: Path | None = None  # physics: pose log .npz
+    record: Path | None = None  # physics: rerun recording .rrd
 
     def __post_init__(self) -> None:
         for key in TABLES["output"]:
@@ -333,6 +411,8 @@ class Scenario:
     planner: PlannerSpec = dataclasses.field(default_factory=PlannerSpec)
     run: RunSpec = dataclasses.field(default_factory=RunSpec)
     execution: ExecutionSpec = dataclasses.field(default_factory=ExecutionSpec)
+    robot: RobotSpec = dataclasses.field(default_factory=RobotSpec)
+    disturbance: DisturbanceSpec = dataclasses.field(default_factory=DisturbanceSpec)
     output: OutputSpec = dataclasses.field(default_factory=OutputSpec)
     path: Path | None = None  # the scenario file, None for dict scenarios
     name: str = "inline"  # the file stem; names runs in outputs
@@ -363,6 +443,8 @@ class Scenario:
         trace: str | Path | None = None,
         json: str | Path | None = None,
         heatmap: str | Path | None = None,
+        poses: str | Path | None = None,
+        record: str | Path | None = None,
     ) -> Scenario:
         """A copy with command-line flags applied (None keeps the scenario's value).
 
@@ -385,6 +467,8 @@ class Scenario:
             "trace": trace,
             "json": json,
             "heatmap": heatmap,
+            "poses": poses,
+            "record": record,
         }
         given = {flag for flag, value in flags.items() if value is not None}
         if not given:
@@ -401,6 +485,8 @@ class Scenario:
             ("output", "trace"): "trace",
             ("output", "json"): "json",
             ("output", "heatmap"): "heatmap",
+            ("output", "poses"): "poses",
+            ("output", "record"): "record",
         }
         try:
             return self._apply(flags)
@@ -479,7 +565,19 @@ class Scenario:
                 "checkpoint": text(self.planner.checkpoint),
             },
             "run": {"steps": self.run.steps, "seeds": list(self.run.seeds), "jobs": self.run.jobs},
-            "execution": {"mode": self.execution.mode},
+            "execution": {
+                "mode": self.execution.mode,
+                "dispatch": self.execution.dispatch,
+                "lead": self.execution.lead,
+            },
+            "robot": {
+                "preset": self.robot.preset,
+                "fidelity": self.robot.fidelity,
+                **({} if self.robot.merge_forward is None
+                   else {"merge_forward": self.robot.merge_forward}),
+                **dict(self.robot.overrides),
+            },
+            "disturbance": {"level": self.disturbance.level, **dict(self.disturbance.overrides)},
             "output": {k: text(getattr(self.output, k)) for k in TABLES["output"]},
         }
 
@@ -598,7 +696,25 @@ def _parse(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenar
         seeds=_seeds(get("run", "seeds", [0])),
         jobs=get("run", "jobs", 1),
     )
-    execution = ExecutionSpec(mode=_string(get("execution", "mode", "grid"), "execution", "mode"))
+    execution = ExecutionSpec(
+        mode=_string(get("execution", "mode", "grid"), "execution", "mode"),
+        dispatch=_string(get("execution", "dispatch", "adg"), "execution", "dispatch"),
+        lead=get("execution", "lead", DEFAULT_LEAD),
+    )
+    robot_numbers = {k: v for k, v in tables["robot"].items() if k in ROBOT_NUMBERS}
+    robot = RobotSpec(
+        preset=_string(get("robot", "preset", "default"), "robot", "preset"),
+        fidelity=_string(get("robot", "fidelity", "planar"), "robot", "fidelity"),
+        merge_forward=get("robot", "merge_forward", None),
+        overrides=tuple(_numbers(robot_numbers, "robot").items()),
+    )
+    disturbance_numbers = {
+        k: v for k, v in tables["disturbance"].items() if k in DISTURBANCE_NUMBERS
+    }
+    disturbance = DisturbanceSpec(
+        level=_string(get("disturbance", "level", "none"), "disturbance", "level"),
+        overrides=tuple(_numbers(disturbance_numbers, "disturbance").items()),
+    )
     output = OutputSpec(**{k: optional_path("output", k) for k in TABLES["output"]})
     return Scenario(
         map=map_spec,
@@ -607,6 +723,8 @@ def _parse(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenar
         planner=planner,
         run=run,
         execution=execution,
+        robot=robot,
+        disturbance=disturbance,
         output=output,
         path=path,
         name=path.stem if path is not None else "inline",
@@ -634,8 +752,6 @@ def _tables(data: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
                 f"'{name}' must be a table [{name}], got {_show(table)}", table=name, where=""
             )
         for key in table:
-            if key in RESERVED_KEYS.get(name, ()):
-                raise ScenarioError("physics execution is not available yet", table=name, key=key)
             if key not in TABLES[name]:
                 raise ScenarioError(
                     f"unknown key '{key}' in [{name}] (valid: {', '.join(TABLES[name])})",

@@ -232,7 +232,7 @@ def test_unknown_table(tmp_path: Path) -> None:
     assert message.startswith(f"{path}: unknown table [foo] (valid tables: map, agents")
 
 
-@pytest.mark.parametrize("table", ["robot", "disturbance", "train"])
+@pytest.mark.parametrize("table", ["train"])
 def test_reserved_table(tmp_path: Path, table: str) -> None:
     path = write(tmp_path, f'[map]\ngenerator = "warehouse"\n[agents]\ncount = 1\n[{table}]\n')
     assert error_of(path) == f"{path}: [{table}] is not supported yet"
@@ -253,11 +253,21 @@ def test_unknown_key(tmp_path: Path) -> None:
     assert error_of(path) == f"{path}: unknown key 'x' in [run] (valid: steps, seeds, jobs)"
 
 
-def test_reserved_physics_key(tmp_path: Path) -> None:
+def test_physics_tables(tmp_path: Path) -> None:
     path = write(
-        tmp_path, '[map]\ngenerator = "warehouse"\n[agents]\ncount = 1\n[execution]\nlead = 4\n'
+        tmp_path,
+        '[map]\ngenerator = "warehouse"\n[agents]\ncount = 1\n'
+        '[execution]\nmode = "physics"\ndispatch = "timed"\nlead = 4\n'
+        '[robot]\npreset = "smart"\nfidelity = "wheels"\nv_max = 1.5\nmerge_forward = false\n'
+        '[disturbance]\nlevel = "delay10"\ndelay_prob = 0.2\n'
+        '[output]\nposes = "p.npz"\nrecord = "r.rrd"\n',
     )
-    assert error_of(path) == f"{path}: [execution] lead: physics execution is not available yet"
+    s = load_scenario(path)
+    assert (s.execution.mode, s.execution.dispatch, s.execution.lead) == ("physics", "timed", 4)
+    assert (s.robot.preset, s.robot.fidelity, s.robot.merge_forward) == ("smart", "wheels", False)
+    assert dict(s.robot.overrides) == {"v_max": 1.5}
+    assert s.disturbance.level == "delay10" and dict(s.disturbance.overrides) == {"delay_prob": 0.2}
+    assert s.output.poses == tmp_path / "p.npz" and s.output.record == tmp_path / "r.rrd"
 
 
 def test_missing_agent_count(tmp_path: Path) -> None:
@@ -319,9 +329,18 @@ def scenario_with(directory: Path, table: str, body: str) -> Path:
         ("run", "seeds = [1, 2, 1]", "[run] seeds: seeds must be distinct, 1 repeated"),
         ("run", 'seeds = "0"', "[run] seeds: must be a list of non-negative integers or a"),
         ("run", "seeds = true", "[run] seeds: must be a list of non-negative integers or a"),
-        ("execution", 'mode = "physics"', "[execution] mode: physics execution is not available"),
-        ("execution", 'mode = "timed"', "[execution] mode: physics execution is not available yet"),
-        ("execution", 'mode = "sim"', '[execution] mode: must be one of grid, got "sim"'),
+        ("execution", 'mode = "timed"', '[execution] mode: must be one of grid, physics, got'),
+        ("execution", 'mode = "sim"', '[execution] mode: must be one of grid, physics, got "sim"'),
+        ("execution", 'dispatch = "x"', '[execution] dispatch: must be one of adg, timed, got'),
+        ("execution", "lead = 0", "[execution] lead: must be a positive integer, got 0"),
+        ("robot", 'preset = "fast"', '[robot] preset: must be one of default, smart, got "fast"'),
+        ("robot", 'fidelity = "x"', '[robot] fidelity: must be one of planar, wheels, got "x"'),
+        ("robot", "v_max = 0", "[robot] v_max: must be positive, got 0"),
+        ("robot", 'v_max = "1"', '[robot] v_max: must be a number, got "1"'),
+        ("robot", "merge_forward = 1", "[robot] merge_forward: must be true or false, got 1"),
+        ("disturbance", 'level = "x"', "[disturbance] level: must be one of none, delay10,"),
+        ("disturbance", "delay_prob = 1.5", "[disturbance] delay_prob: must be in [0, 1], got"),
+        ("disturbance", "stop_rate = -1", "[disturbance] stop_rate: must be a finite number >= 0"),
         ("output", "trace = 1", "[output] trace: must be a string, got 1"),
     ],
 )

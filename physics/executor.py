@@ -1,0 +1,477 @@
+"""Physical execution: planner -> ADG -> controllers -> MuJoCo, with physical goal counting.
+
+The discrete planner commits timesteps into the World; every committed timestep adds its
+non-wait actions to the Action Dependency Graph; robots start an action as soon as the
+ADG releases it (``adg`` dispatch) or at its nominal clock time whatever happened before
+(``timed`` dispatch, open loop — what execution without ADG gives). Each action becomes a
+motion primitive (forward one cell, rotate by 90 degrees; a vertex-model move that needs
+a turn rotates first); a feedback controller tracks it and MuJoCo integrates the robots.
+
+The nominal duration of a timestep is the longer of the forward-one-cell and the
+rotate-by-90-degree primitives of the robot settings (``nominal_step_s``); ``timed``
+dispatch starts the action of timestep t at ``t * nominal_step_s``, and "planned
+duration" means ``steps * nominal_step_s``. Waits in the plan cost no physical time under
+``adg`` dispatch. A goal counts when the robot physically finishes the action that brings
+it onto the goal vertex. With ``lead`` the planner runs at most that many timesteps ahead
+of the slowest robot.
+
+Disturbances (physics.disturbances): per-action delays postpone an action's start under
+``adg`` and freeze the robot while its schedule runs on under ``timed``; random stops
+freeze a robot; speed factors slow a robot's profile clock (``adg``) or cap its wheels
+(``timed``); wheel noise perturbs the commanded wheel speeds.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from physics.adg import ADG, MOVE
+from physics.disturbances import DisturbanceParams, Disturbances, level
+from physics.motion import (
+    FORWARD,
+    ROTATE,
+    Primitives,
+    Tracker,
+    forward_profile,
+    reached,
+    rotate_profile,
+)
+from physics.robot import Fleet, RobotParams, grid_pose, wrap_angle
+from physics.safety import SafetyMonitor
+from sjrl.scenario import Scenario
+from sjrl.world import World
+
+POSE_LOG_DT = 0.1  # s between pose-log samples
+DEADLOCK_CHECK_DT = 1.0  # s between ADG deadlock checks
+CLEARANCE_THRESHOLD = 0.1  # m: "time below clearance" counts below this
+NEAR_MISS = 0.05  # m
+# A run that needs this many times its planned duration (plus a minute) is stopped and
+# reported as incomplete, so that robots wedged against each other cannot hang a sweep.
+TIME_CAP_FACTOR = 10.0
+
+# Robot states.
+IDLE_STATE, DELAYED, TURNING, DRIVING = 0, 1, 2, 3
+
+
+def robot_params(scenario: Scenario) -> RobotParams:
+    """RobotParams from the scenario's [robot] table."""
+    spec = scenario.robot
+    overrides: dict[str, Any] = dict(spec.overrides)
+    overrides["fidelity"] = spec.fidelity
+    if spec.merge_forward is not None:
+        overrides["merge_forward"] = spec.merge_forward
+    return RobotParams.preset(spec.preset, **overrides)
+
+
+def disturbance_params(scenario: Scenario) -> DisturbanceParams:
+    """DisturbanceParams from the scenario's [disturbance] table."""
+    import dataclasses
+
+    base = level(scenario.disturbance.level)
+    return dataclasses.replace(base, **dict(scenario.disturbance.overrides))
+
+
+def nominal_step(params: RobotParams) -> float:
+    """Seconds of a nominal timestep: the longer of forward one cell and rotate 90 deg."""
+    return max(
+        forward_profile(params.cell, params).duration,
+        rotate_profile(math.pi / 2, params).duration,
+    )
+
+
+def execute(
+    scenario: Scenario,
+    world: World,
+    plan_step: Callable[[], np.ndarray],
+    seed: int,
+    poses_path: Path | None = None,
+    record_path: Path | None = None,
+) -> dict[str, Any]:
+    """Execute ``scenario.run.steps`` planned timesteps physically; the physical figures.
+
+    ``plan_step()`` plans and commits one timestep of ``world`` and returns the agents
+    that finished a goal. Returns the ``physical`` part of the run summary.
+    """
+    try:
+        params = robot_params(scenario)
+        disturbance = disturbance_params(scenario)
+    except ValueError as err:
+        raise ValueError(
+            f"{scenario.path or scenario.name}: [robot]/[disturbance]: {err}"
+        ) from None
+    executor = Executor(
+        world,
+        plan_step,
+        params,
+        disturbance,
+        dispatch=scenario.execution.dispatch,
+        lead=scenario.execution.lead,
+        steps=scenario.run.steps,
+        seed=seed,
+        record_path=record_path,
+    )
+    result = executor.run()
+    if poses_path is not None:
+        executor.save_poses(poses_path)
+    return result
+
+
+class Executor:
+    """One physical run. Robot state lives in arrays of shape [N]; events (an action
+    starts, a primitive ends) touch only the robots concerned."""
+
+    def __init__(
+        self,
+        world: World,
+        plan_step: Callable[[], np.ndarray],
+        params: RobotParams,
+        disturbance: DisturbanceParams,
+        dispatch: str = "adg",
+        lead: int = 10,
+        steps: int = 512,
+        seed: int = 0,
+        record_path: Path | None = None,
+    ) -> None:
+        self.world, self.plan_step, self.params = world, plan_step, params
+        self.dispatch, self.lead, self.steps = dispatch, lead, steps
+        n = world.num_agents
+        self.n = n
+        self.map = world.map
+        start = grid_pose(self.map.cells[world.pos], world.ori, params.cell)
+        self.fleet = Fleet(self.map, start, params)
+        self.adg = ADG(n, world.pos, t0=world.t, cells=self.map.cells)
+        self.prims = Primitives(params, start)
+        self.tracker = Tracker(params)
+        rng = np.random.default_rng([seed, 0xD15])
+        self.disturb = Disturbances(disturbance, n, rng)
+        self.safety = SafetyMonitor(n, params.radius, CLEARANCE_THRESHOLD, NEAR_MISS)
+        self.nominal = nominal_step(params)
+        # Per robot: state, the node being executed and the nodes of a merged drive,
+        # the nominal (grid) yaw, the profile clock, and until when it is frozen.
+        self.state = np.zeros(n, dtype=np.int8)
+        self.node = np.full(n, -1, dtype=np.int64)
+        self.drive: list[list[int]] = [[] for _ in range(n)]
+        self.yaw = start[:, 2].copy()
+        self.clock = np.zeros(n)
+        self.release_at = np.zeros(n)
+        self.frozen_until = np.zeros(n)
+        self.goals = 0
+        self.adg_wait_s = 0.0
+        self.t = 0.0
+        self.pose_t: list[float] = []
+        self.pose_log: list[np.ndarray] = []
+        self.recorder = None
+        if record_path is not None:
+            from physics.record import Recorder
+
+            self.recorder = Recorder(record_path, self.map, params.cell, params.radius)
+
+    # Planning --------------------------------------------------------------------------
+    def _commit(self) -> None:
+        world = self.world
+        v0, o0 = world.pos.copy(), world.ori.copy()
+        arrived = self.plan_step()
+        self.adg.add_timestep(world.t - 1, v0, world.pos, o0, world.ori, arrived)
+        if self.recorder is not None:
+            self.recorder.log_plan(world.t, world.pos)
+
+    def _plan_ahead(self) -> None:
+        world = self.world
+        if self.dispatch == "adg":
+            while (
+                world.t < self.steps
+                and self.adg.horizon < self.adg.done_timesteps().min() + self.lead
+            ):
+                self._commit()
+        else:  # timed: keep the plan one timestep ahead of the clock
+            while world.t < self.steps and world.t * self.nominal <= self.t + self.nominal:
+                self._commit()
+
+    # Dispatch --------------------------------------------------------------------------
+    def _dispatch_adg(self) -> None:
+        idle = self.state == IDLE_STATE
+        ready = np.flatnonzero(idle & self.adg.ready_mask())
+        if ready.size:
+            nodes = self.adg.next_nodes()[ready]
+            delay = self.disturb.action_delay(ready)
+            groups = self.adg.group[nodes]
+            for g in np.unique(groups[groups >= 0]):
+                # A rotation cycle moves as one: one shared delay for all its members.
+                delay[groups == g] = delay[groups == g].max()
+            for robot, node in zip(ready, nodes, strict=True):
+                self.adg.start(int(node))
+                self.node[robot] = node
+                self.drive[robot] = [int(node)]
+            self.state[ready] = DELAYED
+            self.release_at[ready] = self.t + delay
+        released = np.flatnonzero((self.state == DELAYED) & (self.release_at <= self.t + 1e-9))
+        for robot in released:
+            self._begin(int(robot), self.clock[robot])
+
+    def _dispatch_timed(self) -> None:
+        adg = self.adg
+        head = adg.next_nodes()
+        running = (head >= 0) & adg.started[np.maximum(head, 0)]
+        # The next action to start: after the running one, else the first unfinished.
+        cand = np.where(running, adg.succ1[np.maximum(head, 0)], head)
+        due = np.flatnonzero(
+            (cand >= 0) & (adg.timestep[np.maximum(cand, 0)] * self.nominal <= self.t + 1e-9)
+        )
+        if due.size == 0:
+            return
+        delay = self.disturb.action_delay(due)
+        for robot in due:
+            robot, node = int(robot), int(cand[robot])
+            if running[robot]:
+                self._finish_current(robot, superseded=True)
+            adg.start(node, force=True)
+            self.node[robot] = node
+            self.drive[robot] = [node]
+            # The schedule, not where the robot actually is, anchors the reference.
+            self._begin(robot, adg.timestep[node] * self.nominal)
+        self.frozen_until[due] = np.maximum(self.frozen_until[due], self.t + delay)
+
+    def _begin(self, robot: int, t0: float) -> None:
+        """Start the primitive of the robot's current node at profile time ``t0``."""
+        node = int(self.node[robot])
+        adg, p = self.adg, self.params
+        start = self._grid_pose(int(adg.from_vertex[node]), self.yaw[robot])
+        if adg.kind[node] == MOVE:
+            heading = self._heading(node)
+            turn = wrap_angle(heading - self.yaw[robot])
+            if abs(turn) > 1e-6:  # vertex models: turn in place first
+                self.prims.start(robot, ROTATE, start[None], turn, t0)
+                self.state[robot] = TURNING
+                return
+            cells = 1
+            if p.merge_forward and self.dispatch == "adg":
+                self.drive[robot] = self._merge(robot, node)
+                cells = len(self.drive[robot])  # later nodes start as cells are passed
+            self.prims.start(robot, FORWARD, start[None], cells * p.cell, t0)
+            self.state[robot] = DRIVING
+        else:
+            turn = wrap_angle(-adg.o_after[node] * math.pi / 2 - self.yaw[robot])
+            self.prims.start(robot, ROTATE, start[None], turn, t0)
+            self.state[robot] = TURNING
+
+    def _merge(self, robot: int, node: int) -> list[int]:
+        """The node and the following forward moves in the same direction that the ADG has
+        already released (their other robots' actions are done): one drive."""
+        adg = self.adg
+        drive = [node]
+        heading = self._heading(node)
+        nxt = node
+        while True:
+            nxt = int(adg.succ1[nxt])
+            if nxt < 0 or adg.kind[nxt] != MOVE or adg.group[nxt] >= 0:
+                break
+            if abs(wrap_angle(self._heading(nxt) - heading)) > 1e-6:
+                break
+            if any(not adg.finished[q] for q in adg.predecessors(nxt) if q != drive[-1]):
+                break
+            drive.append(nxt)
+        return drive
+
+    def _heading(self, node: int) -> float:
+        """Yaw of a move from its from-vertex to its to-vertex."""
+        a, b = self.map.cells[self.adg.from_vertex[node]], self.map.cells[self.adg.to_vertex[node]]
+        return math.atan2(-(b[0] - a[0]), b[1] - a[1])
+
+    def _grid_pose(self, vertex: int, yaw: float) -> np.ndarray:
+        r, c = self.map.cells[vertex]
+        return np.array([c * self.params.cell, -r * self.params.cell, yaw])
+
+    # Completion ------------------------------------------------------------------------
+    def _complete(self, poses: np.ndarray) -> None:
+        moving = (self.state == TURNING) | (self.state == DRIVING)
+        if not moving.any():
+            return
+        clock = self.clock if self.dispatch == "adg" else np.full(self.n, self.t)
+        in_time = clock - self.prims.start_time >= self.prims.duration - 1e-9
+        done = moving & in_time & reached(poses, self.prims.target_pose, self.params)
+        # Merged drives let go of each cell as the robot passes its centre.
+        if self.params.merge_forward:
+            for robot in np.flatnonzero(moving & (self.state == DRIVING) & ~done):
+                self._pass_cells(int(robot), poses[robot])
+        for robot in np.flatnonzero(done):
+            robot = int(robot)
+            if self.state[robot] == TURNING:
+                self.yaw[robot] = self.prims.target_pose[robot, 2]
+                node = int(self.node[robot])
+                if self.adg.kind[node] == MOVE:  # the turn before a vertex-model move
+                    self._begin(robot, clock[robot])
+                    continue
+            self._finish_current(robot)
+
+    def _pass_cells(self, robot: int, pose: np.ndarray) -> None:
+        drive = self.drive[robot]
+        if len(drive) < 2:
+            return
+        start = self.prims.start_pose[robot]
+        along = (pose[0] - start[0]) * math.cos(start[2]) + (pose[1] - start[1]) * math.sin(
+            start[2]
+        )
+        passed = int((along + self.params.pos_tol) // self.params.cell)
+        done_before = len(self._finished_in_drive(robot))
+        while done_before < min(passed, len(drive) - 1):
+            node = drive[done_before]
+            self.adg.finish(node)
+            self.goals += int(self.adg.goal[node])
+            self.adg.start(drive[done_before + 1])
+            self.node[robot] = drive[done_before + 1]
+            done_before += 1
+
+    def _finished_in_drive(self, robot: int) -> list[int]:
+        return [q for q in self.drive[robot] if self.adg.finished[q]]
+
+    def _finish_current(self, robot: int, superseded: bool = False) -> None:
+        """Finish the robot's current node (and what is left of a merged drive).
+
+        ``superseded``: timed dispatch starts the next action whatever happened; the goal
+        of the interrupted one counts only if the robot is within half a cell of it.
+        """
+        node = int(self.node[robot])
+        count_goal = True
+        if superseded and self.adg.goal[node]:
+            pose = self.fleet.poses()[robot]
+            goal = self._grid_pose(int(self.adg.to_vertex[node]), 0.0)
+            count_goal = math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= self.params.cell / 2
+        for q in self.drive[robot]:
+            if not self.adg.finished[q]:
+                if not self.adg.started[q]:
+                    self.adg.start(q)
+                self.adg.finish(q)
+                self.goals += int(self.adg.goal[q] and count_goal)
+        # The nominal heading the plan gives after this action.
+        if self.adg.kind[node] == MOVE:
+            self.yaw[robot] = self._heading(node)
+        else:
+            self.yaw[robot] = -self.adg.o_after[node] * math.pi / 2
+        self._to_idle(robot)
+
+    def _to_idle(self, robot: int) -> None:
+        self.state[robot] = IDLE_STATE
+        self.node[robot] = -1
+        self.drive[robot] = []
+        # No new primitive: a run-out profile holds its target pose at zero speed.
+
+    # Main loop -------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        p = self.params
+        dt = p.control_dt
+        wall0 = time.perf_counter()
+        planned = self.steps * self.nominal
+        cap = TIME_CAP_FACTOR * planned + 60.0
+        next_pose_log, next_deadlock_check = 0.0, DEADLOCK_CHECK_DT
+        incomplete = False
+        while True:
+            self._plan_ahead()
+            if self.dispatch == "adg":
+                self._dispatch_adg()
+            else:
+                self._dispatch_timed()
+            if (
+                self.world.t >= self.steps
+                and self.adg.total_pending == 0
+                and not (self.state != IDLE_STATE).any()
+            ):
+                break
+            if self.t > cap:
+                incomplete = True
+                break
+            poses = self._control(dt)
+            self._complete(poses)
+            if self.dispatch == "adg":
+                waiting = (self.state == IDLE_STATE) & (self.adg.next_nodes() >= 0)
+                self.adg_wait_s += dt * int(np.count_nonzero(waiting))
+                if self.t >= next_deadlock_check:
+                    next_deadlock_check += DEADLOCK_CHECK_DT
+                    self.adg.check_deadlock(self.state != IDLE_STATE)
+            else:
+                waiting = np.zeros(self.n, dtype=bool)
+            if self.t >= next_pose_log:
+                next_pose_log += POSE_LOG_DT
+                self.pose_t.append(self.t)
+                self.pose_log.append(poses.astype(np.float32))
+            if self.recorder is not None:
+                self.recorder.log_physics(
+                    self.t, poses, self.world.goal, waiting, self.safety.clearance_now
+                )
+        wall = time.perf_counter() - wall0
+        if self.recorder is not None:
+            self.recorder.close()
+        return self._figures(wall, planned, incomplete)
+
+    def _control(self, dt: float) -> np.ndarray:
+        """One control period: references, feedback, disturbances, physics, safety."""
+        t = self.t
+        stopped = self.disturb.stopped(t, dt) | (self.frozen_until > t)
+        if self.dispatch == "adg":
+            rate = np.where(stopped, 0.0, self.disturb.speed_factor)
+            self.clock += rate * dt
+            clock = self.clock
+        else:
+            rate = np.ones(self.n)
+            clock = np.full(self.n, t + dt)
+        ref_pose, ref_v, ref_w, _ = self.prims.reference(clock)
+        poses = self.fleet.poses()
+        wheels = self.tracker.wheel_speeds(poses, ref_pose, ref_v * rate, ref_w * rate)
+        if self.dispatch == "timed":
+            # A slower robot cannot keep to the schedule: its wheels are capped.
+            limit = self.params.wheel_limit * self.disturb.speed_factor
+            wheels = np.clip(wheels, -limit[:, None], limit[:, None])
+        wheels[stopped] = 0.0
+        self.fleet.set_wheel_speeds(self.disturb.perturb(wheels))
+        self.fleet.step(dt)
+        self.t += dt
+        poses = self.fleet.poses()
+        pairs = self.fleet.robot_contacts()
+        walls = self.fleet.obstacle_contacts()
+        if walls.size:
+            pairs = np.concatenate([pairs, np.stack([walls, np.full(walls.size, -1)], axis=1)])
+        self.safety.observe(self.t, dt, poses[:, :2], pairs)
+        return poses
+
+    # Results ---------------------------------------------------------------------------
+    def _figures(self, wall: float, planned: float, incomplete: bool) -> dict[str, Any]:
+        sim = self.t
+        safety = self.safety.summary()
+        return {
+            "fidelity": self.params.fidelity,
+            "dispatch": self.dispatch,
+            "goals": self.goals,
+            "goals_per_min": 60.0 * self.goals / sim if sim else 0.0,
+            "throughput_per_nominal_step": self.goals * self.nominal / sim if sim else 0.0,
+            "grid_throughput": self.world.throughput,
+            "executed_over_planned": sim / planned if planned else 0.0,
+            "sim_time_s": sim,
+            "planned_time_s": planned,
+            "nominal_step_s": self.nominal,
+            "min_clearance_m": safety["min_clearance_m"],
+            "time_below_clearance_s": safety["time_below_clearance_s"],
+            "contacts": safety["contacts"],
+            "near_misses": safety["near_misses"],
+            "obstacle_contacts": safety["obstacle_contacts"],
+            "adg_wait_s": self.adg_wait_s,
+            "realtime_factor": sim / wall if wall else 0.0,
+            "wall_s": wall,
+            "incomplete": incomplete,
+        }
+
+    def save_poses(self, path: Path) -> None:
+        """The pose log of DESIGN.md section 7: t[K], pose[K, N, 3], radius, cell."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(
+            path,
+            t=np.asarray(self.pose_t),
+            pose=np.stack(self.pose_log) if self.pose_log else np.zeros((0, self.n, 3)),
+            radius=self.params.radius,
+            cell=self.params.cell,
+        )

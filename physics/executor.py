@@ -51,9 +51,12 @@ POSE_LOG_DT = 0.1  # s between pose-log samples
 DEADLOCK_CHECK_DT = 1.0  # s between ADG deadlock checks
 CLEARANCE_THRESHOLD = 0.1  # m: "time below clearance" counts below this
 NEAR_MISS = 0.05  # m
-# A run that needs this many times its planned duration (plus a minute) is stopped and
-# reported as incomplete, so that robots wedged against each other cannot hang a sweep.
+# An adg run that needs this many times its planned duration (plus a minute) is stopped
+# and reported as incomplete, so that robots wedged against each other cannot hang a
+# sweep. A timed run keeps its schedule: it ends this many nominal timesteps after the
+# schedule at the latest.
 TIME_CAP_FACTOR = 10.0
+TIMED_GRACE_STEPS = 5
 
 # Robot states.
 IDLE_STATE, DELAYED, TURNING, DRIVING = 0, 1, 2, 3
@@ -367,7 +370,10 @@ class Executor:
         dt = p.control_dt
         wall0 = time.perf_counter()
         planned = self.steps * self.nominal
-        cap = TIME_CAP_FACTOR * planned + 60.0
+        if self.dispatch == "adg":
+            cap = TIME_CAP_FACTOR * planned + 60.0
+        else:
+            cap = planned + TIMED_GRACE_STEPS * self.nominal
         next_pose_log, next_deadlock_check = 0.0, DEADLOCK_CHECK_DT
         incomplete = False
         while True:

@@ -77,6 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     _add_map(sub)
     _add_validate(sub)
+    _add_compare(sub)
     _add_bench(sub)
     return parser
 
@@ -230,6 +231,44 @@ def _add_validate(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_validate)
 
 
+def _add_compare(sub: argparse._SubParsersAction) -> None:
+    from sjrl.compare import DEFAULT_LEVELS, DEFAULT_PAIRS
+
+    p = sub.add_parser(
+        "compare",
+        help="sweep model x dispatch mode x disturbance level under physical execution",
+        description="Run a scenario physically for every (model, planner) pair, dispatch "
+        "mode (adg, timed) and disturbance level; print a table, write JSON and a PNG of "
+        "physical throughput and minimum clearance against the disturbance level.",
+    )
+    p.add_argument("scenario", metavar="SCENARIO.toml", help="the base scenario")
+    p.add_argument(
+        "--pairs",
+        nargs="+",
+        metavar="MODEL:PLANNER",
+        default=[f"{m}:{p}" for m, p in DEFAULT_PAIRS],
+        help="models and planners to sweep (default: %(default)s)",
+    )
+    p.add_argument(
+        "--modes", nargs="+", default=["adg", "timed"], help="dispatch modes (default: %(default)s)"
+    )
+    p.add_argument(
+        "--levels",
+        nargs="+",
+        default=list(DEFAULT_LEVELS),
+        help="disturbance levels: none, delay10, delay30, low, medium, high "
+        "(default: %(default)s)",
+    )
+    p.add_argument("--agents", type=int, metavar="N", help="override [agents] count")
+    p.add_argument("--steps", type=int, metavar="T", help="override [run] steps")
+    p.add_argument("--num-seeds", type=int, metavar="N", help="run seeds 0..N-1")
+    p.add_argument("--jobs", type=int, default=1, help="variants run in parallel processes")
+    p.add_argument("--json", metavar="PATH", help="write the comparison as JSON")
+    p.add_argument("--png", metavar="PATH.png", help="draw throughput and clearance curves")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    p.set_defaults(func=cmd_compare)
+
+
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     try:
         from sjrl import bench
@@ -347,6 +386,34 @@ def cmd_run(args: argparse.Namespace) -> int:
         for what, path in written:
             print(f"wrote {what}: {path}", file=out)
     return code
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from sjrl import compare
+    from sjrl.scenario import load_scenario
+
+    if args.jobs < 1:
+        raise UsageError(f"--jobs: must be a positive integer, got {args.jobs}")
+    scenario = load_scenario(args.scenario).with_overrides(
+        agents=args.agents, steps=args.steps, seeds=args.num_seeds
+    )
+    pairs = tuple(compare.parse_pair(text) for text in args.pairs)
+    sweep = compare.variants(scenario, pairs, tuple(args.modes), tuple(args.levels))
+    for path in (args.json, args.png):
+        if path is not None:
+            _check_writable(Path(path))
+    with _input_stage():
+        from sjrl import runner
+
+        runner.prepare(sweep[0], warm_up=False)  # bad maps and too many agents fail here
+    document = compare.run_compare(scenario, sweep, jobs=args.jobs, progress=not args.quiet)
+    if not args.quiet:
+        print(compare.format_table(document))
+    if args.json:
+        _write_json(Path(args.json), document)
+    if args.png:
+        compare.plot(document, args.png)
+    return EXIT_OK
 
 
 def cmd_map(args: argparse.Namespace) -> int:

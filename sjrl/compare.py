@@ -1,0 +1,185 @@
+"""``sjrl compare``: the robust-versus-standard sweep under physical execution.
+
+One scenario, run physically for every combination of (model, planner) x dispatch mode x
+disturbance level; a table, a JSON document and a PNG with physical throughput and
+minimum clearance against the disturbance level, one line per model and mode. The
+question it answers: what do the robust constraint (r2, robust) and the ADG buy once
+plans run on differential-drive robots that are delayed, slowed and stopped?
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+from sjrl.scenario import DISPATCH_MODES, DISTURBANCE_LEVELS, PLANNERS, Scenario, ScenarioError
+
+# The seed paper's model with its planner, the standard model with PIBT, and the two
+# ablation models that keep one of r2's two ingredients each.
+DEFAULT_PAIRS = (("r2", "causal_pibt"), ("standard", "pibt"), ("rotation", "pibt"),
+                 ("robust", "causal_pibt"))  # fmt: skip
+DEFAULT_LEVELS = ("none", "delay10", "delay30")
+# The figures of each variant, in table order: (summary key, column title, format).
+COLUMNS = (
+    ("grid_throughput", "grid thr", "{:.3f}"),
+    ("throughput_per_nominal_step", "phys thr", "{:.3f}"),
+    ("goals_per_min", "goals/min", "{:.1f}"),
+    ("executed_over_planned", "exec/plan", "{:.3f}"),
+    ("min_clearance_m", "min clear m", "{:.3f}"),
+    ("time_below_clearance_s", "below s", "{:.1f}"),
+    ("contacts", "contacts", "{:.0f}"),
+    ("near_misses", "near miss", "{:.0f}"),
+    ("realtime_factor", "x realtime", "{:.1f}"),
+)
+
+
+def parse_pair(text: str) -> tuple[str, str]:
+    """``MODEL:PLANNER`` (or ``MODEL`` for its default planner) -> (model, planner)."""
+    model, _, planner = text.partition(":")
+    if not planner:
+        planner = next((p for p, models in PLANNERS.items() if model in models), "")
+    if planner not in PLANNERS or model not in PLANNERS[planner]:
+        raise ScenarioError(f"--pairs: {text!r} is not a MODEL:PLANNER pair a planner supports")
+    return model, planner
+
+
+def variants(
+    scenario: Scenario,
+    pairs: tuple[tuple[str, str], ...] = DEFAULT_PAIRS,
+    modes: tuple[str, ...] = DISPATCH_MODES,
+    levels: tuple[str, ...] = DEFAULT_LEVELS,
+) -> list[Scenario]:
+    """The physical scenarios of the sweep, in table order."""
+    for name in levels:
+        if name not in DISTURBANCE_LEVELS:
+            raise ScenarioError(
+                f"--levels: unknown level {name!r} ({', '.join(DISTURBANCE_LEVELS)})"
+            )
+    for mode in modes:
+        if mode not in DISPATCH_MODES:
+            raise ScenarioError(f"--modes: unknown mode {mode!r} ({', '.join(DISPATCH_MODES)})")
+    out = []
+    for model, planner in pairs:
+        for mode in modes:
+            for name in levels:
+                out.append(
+                    dataclasses.replace(
+                        scenario.with_overrides(model=model, planner=planner),
+                        execution=dataclasses.replace(
+                            scenario.execution, mode="physics", dispatch=mode
+                        ),
+                        disturbance=dataclasses.replace(scenario.disturbance, level=name),
+                        output=dataclasses.replace(
+                            scenario.output,
+                            trace=None,
+                            poses=None,
+                            record=None,
+                            heatmap=None,
+                            json=None,
+                        ),
+                    )
+                )
+    return out
+
+
+def _run_variant(scenario: Scenario) -> dict[str, Any]:
+    from sjrl import runner
+
+    summary = runner.summary_json(runner.run_scenario(scenario, jobs=1))
+    return {
+        "model": scenario.model,
+        "planner": scenario.planner.name,
+        "dispatch": scenario.execution.dispatch,
+        "level": scenario.disturbance.level,
+        "physical": summary["physical"],
+        "grid_throughput": summary["throughput"],
+    }
+
+
+def run_compare(
+    scenario: Scenario, sweep: list[Scenario], jobs: int = 1, progress: bool = False
+) -> dict[str, Any]:
+    """Run every variant (in ``jobs`` processes) and return the comparison document."""
+    show = progress and sys.stderr.isatty()
+    if jobs > 1:
+        method = "fork" if sys.platform.startswith("linux") else None
+        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context(method)) as pool:
+            results = list(_progress(pool.map(_run_variant, sweep), len(sweep), show))
+    else:
+        results = list(_progress(map(_run_variant, sweep), len(sweep), show))
+    return {
+        "scenario": scenario.name,
+        "map": scenario.map.spec(),
+        "agents": scenario.agents.count,
+        "steps": scenario.run.steps,
+        "seeds": list(scenario.run.seeds),
+        "robot": scenario.to_dict()["robot"],
+        "lead": scenario.execution.lead,
+        "variants": results,
+    }
+
+
+def _progress(iterable, total: int, show: bool):
+    if not show:
+        return iterable
+    from tqdm import tqdm
+
+    return tqdm(iterable, total=total, unit="run", desc="compare", file=sys.stderr)
+
+
+def _mean(variant: dict[str, Any], key: str) -> float:
+    value = variant["physical"][key]
+    return float(value["mean"]) if isinstance(value, dict) else float(value)
+
+
+def format_table(document: dict[str, Any]) -> str:
+    """One row per variant: mean figures over seeds."""
+    head = ["model", "planner", "dispatch", "level", *(title for _, title, _ in COLUMNS)]
+    rows = [head]
+    for v in document["variants"]:
+        cells = [v["model"], v["planner"], v["dispatch"], v["level"]]
+        cells += [fmt.format(_mean(v, key)) for key, _, fmt in COLUMNS]
+        rows.append(cells)
+    widths = [max(len(r[c]) for r in rows) for c in range(len(head))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def plot(document: dict[str, Any], path: str | Path) -> Path:
+    """Physical throughput and minimum clearance against disturbance level (PNG)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 4.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 2)
+    lines: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for v in document["variants"]:
+        lines.setdefault((f"{v['model']} + {v['planner']}", v["dispatch"]), []).append(v)
+    levels = list(dict.fromkeys(v["level"] for v in document["variants"]))
+    for (label, mode), vs in lines.items():
+        x = [levels.index(v["level"]) for v in vs]
+        style = "-o" if mode == "adg" else "--s"
+        for ax, key in zip(axes, ("throughput_per_nominal_step", "min_clearance_m"), strict=True):
+            ax.plot(x, [_mean(v, key) for v in vs], style, label=f"{label}, {mode}")
+    for ax, title in zip(
+        axes,
+        ("physical throughput (goals per nominal timestep)", "minimum clearance (m)"),
+        strict=True,
+    ):
+        ax.set_xticks(range(len(levels)), levels)
+        ax.set_xlabel("disturbance level")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[1].axhline(0.0, color="black", linewidth=0.8)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"{document['scenario']}: {document['agents']} robots, {document['steps']} steps")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    return path

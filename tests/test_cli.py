@@ -289,13 +289,16 @@ def test_default_scenario_is_quickstart(capsys, tmp_path, monkeypatch):
 
 def test_shipped_scenarios_are_self_contained():
     files = sorted((ROOT / "scenarios").glob("*.toml"))
-    assert {f.stem for f in files} >= {"quickstart", "warehouse", "sortation", "random", "empty"}
+    assert {f.stem for f in files} >= {
+        "quickstart", "warehouse", "sortation", "random", "empty",
+        "physics_quickstart", "compare_quickstart", "warehouse_physics",
+    }  # fmt: skip
     for f in files:
         assert "shared" not in f.read_text(), f  # must run on a fresh machine
         s = load_scenario(f)
         assert s.map.file is None and s.map.generator, f
-        if f.stem != "quickstart":
-            assert (s.agents.count, s.run.steps) == (256, 512), f
+        if s.execution.mode == "grid" and f.stem != "quickstart":
+            assert (s.agents.count, s.run.steps) == (256, 512), f  # the paper's setting
 
 
 # Throughput gate -------------------------------------------------------------------------

@@ -8,7 +8,11 @@ Three suites, each printing a table and optionally adding to one JSON file:
 - ``large``: causal_pibt on warehouse_large with 1,000 agents and on-demand tables,
   with the peak memory of the process;
 - ``throughput``: mean and std over seeds of every planner/model pair with uniform and
-  expert guidance on warehouse_small and sortation_small.
+  expert guidance on warehouse_small and sortation_small;
+- ``physics``: physical execution of 256 robots on the generated warehouse (the
+  warehouse_small layout): real-time factor of both fidelities, merged forward moves on
+  and off (smart preset), and r2 + causal_pibt against standard + pibt under ADG
+  dispatch at delay levels 0%, 10% and 30% (``--physics-steps`` timesteps; minutes).
 
 Maps come from ``../shared/maps`` (or ``--maps DIR``) when present, else from the
 generators of the same layout (warehouse, sortation, random); warehouse_large has no
@@ -32,7 +36,7 @@ from sjrl.guidance import HeuristicTable, resolve
 from sjrl.planners import make_planner
 from sjrl.world import World
 
-SUITES = ("speed", "large", "throughput")
+SUITES = ("speed", "large", "throughput", "physics")
 # (planner, model) pairs of the throughput table, in the order of the issue.
 PAIRS = (
     ("causal_pibt", "r2"),
@@ -72,6 +76,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=0,
         help="pin the process to this CPU core (-1: do not pin); timings are per core",
+    )
+    parser.add_argument(
+        "--physics-steps", type=int, default=512, help="planned timesteps in the physics suite"
+    )
+    parser.add_argument(
+        "--wheels-steps", type=int, default=16, help="planned timesteps of the wheels fidelity"
     )
     parser.add_argument("--json", type=Path, default=None, help="write all figures as JSON")
 
@@ -209,6 +219,58 @@ def throughput_suite(args) -> list[dict]:
     return rows
 
 
+def physics_suite(args) -> list[dict]:
+    from sjrl.runner import run_scenario, summary_json
+    from sjrl.scenario import parse_scenario
+
+    def run(label, model="r2", planner="causal_pibt", steps=None, level="none", **robot):
+        data = {
+            "map": {"generator": "warehouse"},
+            "agents": {"count": args.agents},
+            "model": {"name": model},
+            "planner": {"name": planner, "guidance": "expert"},
+            "run": {"steps": steps or args.physics_steps, "seeds": [0]},
+            "execution": {"mode": "physics", "dispatch": "adg", "lead": 10},
+            "robot": {"preset": "default", "fidelity": "planar", **robot},
+            "disturbance": {"level": level},
+        }
+        summary = summary_json(run_scenario(parse_scenario(data, None, Path.cwd()), jobs=1))
+        phys = {
+            k: (v["mean"] if isinstance(v, dict) else v) for k, v in summary["physical"].items()
+        }
+        row = {
+            "case": label,
+            "model": model,
+            "planner": planner,
+            "level": level,
+            "agents": args.agents,
+            "steps": data["run"]["steps"],
+            **robot,
+            **phys,
+        }
+        print(
+            f"  {label:40} {model:9} {level:8} grid {phys['grid_throughput']:.3f} "
+            f"phys {phys['throughput_per_nominal_step']:.3f} exec/plan "
+            f"{phys['executed_over_planned']:.3f} clearance {phys['min_clearance_m']:.3f} "
+            f"contacts {phys['contacts']:.0f}  x{phys['realtime_factor']:.1f} real time",
+            flush=True,
+        )
+        return row
+
+    rows = [run("planar fidelity, r2 + causal_pibt")]
+    rows.append(
+        run("wheels fidelity, r2 + causal_pibt", steps=args.wheels_steps, fidelity="wheels")
+    )
+    for merge in (False, True):
+        rows.append(
+            run(f"smart preset, merge_forward={merge}", preset="smart", merge_forward=merge)
+        )
+    for model, planner in (("r2", "causal_pibt"), ("standard", "pibt")):
+        for level in ("none", "delay10", "delay30"):
+            rows.append(run("robust vs standard", model, planner, level=level))
+    return rows
+
+
 def print_rows(suite: str, rows: list[dict]) -> None:
     print(f"\n== {suite} ==")
     for r in rows:
@@ -240,9 +302,13 @@ def main(args: argparse.Namespace) -> int:
         "python": platform.python_version(),
     }
     for suite in suites:
-        rows = {"speed": speed_suite, "large": large_suite, "throughput": throughput_suite}[suite](
-            args
-        )
+        run_suite = {
+            "speed": speed_suite,
+            "large": large_suite,
+            "throughput": throughput_suite,
+            "physics": physics_suite,
+        }[suite]
+        rows = run_suite(args)
         print_rows(suite, rows)
         results[suite] = rows
     if args.json:

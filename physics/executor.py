@@ -160,6 +160,8 @@ class Executor:
         self.state = np.zeros(n, dtype=np.int8)
         self.node = np.full(n, -1, dtype=np.int64)
         self.drive: list[list[int]] = [[] for _ in range(n)]
+        self.merged = np.zeros(n, dtype=bool)  # driving more than one cell in one profile
+        self.cells_done = np.zeros(n, dtype=np.int64)  # nodes of the drive finished so far
         self.yaw = start[:, 2].copy()
         self.clock = np.zeros(n)
         self.release_at = np.zeros(n)
@@ -256,6 +258,7 @@ class Executor:
             if p.merge_forward and self.dispatch == "adg":
                 self.drive[robot] = self._merge(robot, node)
                 cells = len(self.drive[robot])  # later nodes start as cells are passed
+                self.merged[robot] = cells > 1
             self.prims.start(robot, FORWARD, start[None], cells * p.cell, t0)
             self.state[robot] = DRIVING
         else:
@@ -299,9 +302,8 @@ class Executor:
         in_time = clock - self.prims.start_time >= self.prims.duration - 1e-9
         done = moving & in_time & reached(poses, self.prims.target_pose, self.params)
         # Merged drives let go of each cell as the robot passes its centre.
-        if self.params.merge_forward:
-            for robot in np.flatnonzero(moving & (self.state == DRIVING) & ~done):
-                self._pass_cells(int(robot), poses[robot])
+        if self.params.merge_forward and self.merged.any():
+            self._pass_cells(poses, self.merged & ~done)
         for robot in np.flatnonzero(done):
             robot = int(robot)
             if self.state[robot] == TURNING:
@@ -312,26 +314,22 @@ class Executor:
                     continue
             self._finish_current(robot)
 
-    def _pass_cells(self, robot: int, pose: np.ndarray) -> None:
-        drive = self.drive[robot]
-        if len(drive) < 2:
-            return
-        start = self.prims.start_pose[robot]
-        along = (pose[0] - start[0]) * math.cos(start[2]) + (pose[1] - start[1]) * math.sin(
-            start[2]
-        )
-        passed = int((along + self.params.pos_tol) // self.params.cell)
-        done_before = len(self._finished_in_drive(robot))
-        while done_before < min(passed, len(drive) - 1):
-            node = drive[done_before]
-            self.adg.finish(node)
-            self.goals += int(self.adg.goal[node])
-            self.adg.start(drive[done_before + 1])
-            self.node[robot] = drive[done_before + 1]
-            done_before += 1
-
-    def _finished_in_drive(self, robot: int) -> list[int]:
-        return [q for q in self.drive[robot] if self.adg.finished[q]]
+    def _pass_cells(self, poses: np.ndarray, driving: np.ndarray) -> None:
+        """Finish each node of a merged drive once the robot has passed its cell centre."""
+        start = self.prims.start_pose
+        along = (poses[:, 0] - start[:, 0]) * np.cos(start[:, 2]) + (
+            poses[:, 1] - start[:, 1]
+        ) * np.sin(start[:, 2])
+        passed = ((along + self.params.pos_tol) // self.params.cell).astype(np.int64)
+        for robot in np.flatnonzero(driving & (passed > self.cells_done)):
+            drive = self.drive[robot]
+            while self.cells_done[robot] < min(passed[robot], len(drive) - 1):
+                k = self.cells_done[robot]
+                self.adg.finish(drive[k])
+                self.goals += int(self.adg.goal[drive[k]])
+                self.adg.start(drive[k + 1])
+                self.node[robot] = drive[k + 1]
+                self.cells_done[robot] += 1
 
     def _finish_current(self, robot: int, superseded: bool = False) -> None:
         """Finish the robot's current node (and what is left of a merged drive).
@@ -362,6 +360,8 @@ class Executor:
         self.state[robot] = IDLE_STATE
         self.node[robot] = -1
         self.drive[robot] = []
+        self.merged[robot] = False
+        self.cells_done[robot] = 0
         # No new primitive: a run-out profile holds its target pose at zero speed.
 
     # Main loop -------------------------------------------------------------------------

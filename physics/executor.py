@@ -23,7 +23,9 @@ freeze a robot; speed factors slow a robot's profile clock (``adg``) or cap its 
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import re
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -44,7 +46,7 @@ from physics.motion import (
 )
 from physics.robot import Fleet, RobotParams, grid_pose, wrap_angle
 from physics.safety import SafetyMonitor
-from sjrl.scenario import Scenario
+from sjrl.scenario import Scenario, ScenarioError
 from sjrl.world import World
 
 POSE_LOG_DT = 0.1  # s between pose-log samples
@@ -62,22 +64,36 @@ TIMED_GRACE_STEPS = 5
 IDLE_STATE, DELAYED, TURNING, DRIVING = 0, 1, 2, 3
 
 
-def robot_params(scenario: Scenario) -> RobotParams:
-    """RobotParams from the scenario's [robot] table."""
-    spec = scenario.robot
-    overrides: dict[str, Any] = dict(spec.overrides)
-    overrides["fidelity"] = spec.fidelity
-    if spec.merge_forward is not None:
-        overrides["merge_forward"] = spec.merge_forward
-    return RobotParams.preset(spec.preset, **overrides)
+def settings(scenario: Scenario) -> tuple[RobotParams, DisturbanceParams]:
+    """RobotParams and DisturbanceParams from the scenario's [robot] and [disturbance].
+
+    The scenario checks each key alone; relations between keys (physics_dt dividing
+    control_dt, delay_min <= delay_max, ...) are checked here, as a ScenarioError naming
+    table and key, so that a run fails before it starts.
+    """
+    robot = scenario.robot
+    overrides: dict[str, Any] = dict(robot.overrides)
+    overrides["fidelity"] = robot.fidelity
+    if robot.merge_forward is not None:
+        overrides["merge_forward"] = robot.merge_forward
+    try:
+        params = RobotParams.preset(robot.preset, **overrides)
+    except ValueError as err:
+        raise _located(err, "robot", scenario) from None
+    try:
+        base = level(scenario.disturbance.level)
+        disturbance = dataclasses.replace(base, **dict(scenario.disturbance.overrides))
+    except ValueError as err:
+        raise _located(err, "disturbance", scenario) from None
+    return params, disturbance
 
 
-def disturbance_params(scenario: Scenario) -> DisturbanceParams:
-    """DisturbanceParams from the scenario's [disturbance] table."""
-    import dataclasses
-
-    base = level(scenario.disturbance.level)
-    return dataclasses.replace(base, **dict(scenario.disturbance.overrides))
+def _located(err: ValueError, table: str, scenario: Scenario) -> ScenarioError:
+    """'RobotParams.radius (1.5) must be ...' -> '[robot] radius: (1.5) must be ...'."""
+    text = str(err)
+    match = re.match(r"(?:RobotParams|DisturbanceParams)\.(\w+)\s*(.*)", text)
+    key, reason = (match.group(1), match.group(2)) if match else (None, text)
+    return ScenarioError(reason or text, table=table, key=key).located(scenario.path)
 
 
 def nominal_step(params: RobotParams) -> float:
@@ -101,13 +117,7 @@ def execute(
     ``plan_step()`` plans and commits one timestep of ``world`` and returns the agents
     that finished a goal. Returns the ``physical`` part of the run summary.
     """
-    try:
-        params = robot_params(scenario)
-        disturbance = disturbance_params(scenario)
-    except ValueError as err:
-        raise ValueError(
-            f"{scenario.path or scenario.name}: [robot]/[disturbance]: {err}"
-        ) from None
+    params, disturbance = settings(scenario)
     executor = Executor(
         world,
         plan_step,
@@ -374,7 +384,9 @@ class Executor:
             cap = TIME_CAP_FACTOR * planned + 60.0
         else:
             cap = planned + TIMED_GRACE_STEPS * self.nominal
-        next_pose_log, next_deadlock_check = 0.0, DEADLOCK_CHECK_DT
+        next_deadlock_check = DEADLOCK_CHECK_DT
+        ticks, log_every = 0, max(1, round(POSE_LOG_DT / dt))
+        self._log_pose(self.fleet.poses())
         incomplete = False
         while True:
             self._plan_ahead()
@@ -401,10 +413,9 @@ class Executor:
                     self.adg.check_deadlock(self.state != IDLE_STATE)
             else:
                 waiting = np.zeros(self.n, dtype=bool)
-            if self.t >= next_pose_log:
-                next_pose_log += POSE_LOG_DT
-                self.pose_t.append(self.t)
-                self.pose_log.append(poses.astype(np.float32))
+            ticks += 1
+            if ticks % log_every == 0:
+                self._log_pose(poses)
             if self.recorder is not None:
                 self.recorder.log_physics(
                     self.t, poses, self.world.goal, waiting, self.safety.clearance_now
@@ -413,6 +424,10 @@ class Executor:
         if self.recorder is not None:
             self.recorder.close()
         return self._figures(wall, planned, incomplete)
+
+    def _log_pose(self, poses: np.ndarray) -> None:
+        self.pose_t.append(self.t)
+        self.pose_log.append(poses.astype(np.float32))
 
     def _control(self, dt: float) -> np.ndarray:
         """One control period: references, feedback, disturbances, physics, safety."""

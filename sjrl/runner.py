@@ -87,6 +87,11 @@ def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
     check_agents_fit(scenario, grid_map.num_vertices)
     # Scenario paths are resolved already, so no base folder is needed here.
     guidance = resolve(str(scenario.planner.guidance), grid_map)
+    if scenario.execution.mode == "physics":
+        # Robot and disturbance settings that only make sense together fail here, early.
+        from physics.executor import settings
+
+        settings(scenario)
     rotations = get_model(scenario.model).rotates
     heuristic = HeuristicTable(grid_map, guidance, rotations, cache_dir=cache_dir())
     heuristic_s = heuristic.build_seconds

@@ -1,0 +1,202 @@
+"""The GGO baseline: guidance graph optimisation by CMA-ES over the edge costs.
+
+The search space is every real edge and wait of a guidance graph (the finite entries of
+``w[V, 5]``, DESIGN.md section 4), each a cost in ``bounds`` (default [1, 10], the range
+of the learned environment policy). CMA-ES (the ``cma`` package) minimises, so the
+optimiser hands it the negated throughput. ``cma``'s ``BoundTransform`` keeps every
+sampled solution inside the bounds, and the best graph ever evaluated (the start graph
+included) is what comes back, so the result never scores below the start on the same
+``evaluate``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import cma
+import numpy as np
+
+from sjrl import guidance
+from sjrl.grid import Map
+from sjrl.guidance import HeuristicTable
+from sjrl.kinematics import Model, get_model
+from sjrl.planners import make_planner
+from sjrl.world import World
+
+DEFAULT_BOUNDS = (1.0, 10.0)
+
+DIAGONAL_ABOVE = 1000
+"""Above this many variables the diagonal (separable, sep-) CMA-ES is used by default."""
+
+
+def guidance_variables(map_: Map) -> np.ndarray:
+    """``bool [V, 5]``: the entries of a guidance graph that CMA-ES optimises."""
+    return np.isfinite(guidance.uniform(map_))
+
+
+def optimise_guidance(
+    map_: Map,
+    evaluate: Callable[[np.ndarray], float],
+    iterations: int,
+    popsize: int | None = None,
+    sigma0: float | None = None,
+    seed: int = 0,
+    x0: str | np.ndarray = "uniform",
+    bounds: tuple[float, float] = DEFAULT_BOUNDS,
+    progress: Callable[[dict[str, Any]], None] | None = None,
+    diagonal: bool | None = None,
+) -> tuple[np.ndarray, list[dict[str, Any]]]:
+    """Maximise ``evaluate(w)`` (a throughput) over guidance graphs; ``(best_w, history)``.
+
+    ``x0`` is ``"uniform"``, ``"expert"`` or a ``[V, 5]`` array (validated; its costs are
+    clipped into ``bounds``). ``popsize`` defaults to cma's ``4 + 3 ln n`` for n
+    variables, ``sigma0`` to a quarter of the bounds' width. ``seed`` fixes every random
+    draw: samples come from ``numpy.random.default_rng(seed)`` handed to cma as its
+    ``randn``, so the optimiser neither reads nor reseeds numpy's global generator.
+
+    ``diagonal`` picks sep-CMA-ES (cma's ``CMA_diagonal``), default when there are more
+    than :data:`DIAGONAL_ABOVE` variables: the full covariance costs O(n^2) memory and an
+    O(n^3) eigendecomposition (a warehouse map has tens of thousands of edges), and its
+    learning rate falls like 1/n^2, so within a budget of hundreds of iterations it barely
+    learns; the diagonal one costs O(n) per sample and adapts its variances at a rate
+    ~1/n.
+
+    Exactly ``iterations`` generations run (cma's stopping rules are switched off: flat
+    throughput on small maps would otherwise end the run). ``history`` has one dict per
+    generation, entry 0 for the start graph: ``iteration``, ``best`` (best so far),
+    ``mean`` / ``max`` / ``min`` (of that generation's throughputs), ``sigma``,
+    ``evaluations`` (so far) and ``seconds`` (since the start); ``progress`` is called
+    with each entry as it is made. ``best_w`` is ``[V, 5]`` float64 with inf on the
+    edges that leave the map.
+    """
+    lo, hi = (float(b) for b in bounds)
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo < hi):
+        raise ValueError(f"bounds must be finite with 0 < low < high, got {bounds}")
+    if not (isinstance(iterations, int) and iterations >= 0):
+        raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
+    if popsize is not None and not (isinstance(popsize, int) and popsize >= 2):
+        raise ValueError(f"popsize must be an integer >= 2 or None, got {popsize!r}")
+    sigma0 = 0.25 * (hi - lo) if sigma0 is None else float(sigma0)
+    if not (np.isfinite(sigma0) and sigma0 > 0):
+        raise ValueError(f"sigma0 must be a positive number, got {sigma0}")
+
+    variables = guidance_variables(map_)
+    start = _start_graph(map_, x0, variables, lo, hi)
+    n = int(variables.sum())
+    diagonal = n > DIAGONAL_ABOVE if diagonal is None else bool(diagonal)
+
+    def to_graph(x: np.ndarray) -> np.ndarray:
+        w = np.full(variables.shape, np.inf)
+        # BoundTransform already keeps x inside; clipping guards against round-off.
+        w[variables] = np.clip(x, lo, hi)
+        return w
+
+    rng = np.random.default_rng(seed)
+    options: dict[str, Any] = {
+        "bounds": [lo, hi],
+        "BoundaryHandler": "BoundTransform",
+        "seed": np.nan,  # "do nothing": our own generator below draws every sample
+        "randn": lambda *shape: rng.standard_normal(shape),
+        "CMA_diagonal": diagonal,
+        "verbose": -9,
+        "verb_log": 0,
+        "verb_disp": 0,
+        "maxiter": max(iterations, 1),
+        "tolfun": 0,
+        "tolfunhist": 0,
+        "tolx": 0,
+        "tolflatfitness": np.inf,
+        "tolstagnation": np.inf,
+        "tolfacupx": np.inf,
+        "tolconditioncov": np.inf,
+    }
+    if popsize is not None:
+        options["popsize"] = popsize
+    es = cma.CMAEvolutionStrategy(start[variables], sigma0, options)
+
+    t0 = time.perf_counter()
+    best = _score(evaluate, start, 0)
+    best_w = start
+    evaluations = 1
+    history: list[dict[str, Any]] = []
+
+    def record(iteration: int, scores: np.ndarray) -> None:
+        entry = {
+            "iteration": iteration,
+            "best": best,
+            "mean": float(scores.mean()),
+            "max": float(scores.max()),
+            "min": float(scores.min()),
+            "sigma": float(es.sigma),
+            "evaluations": evaluations,
+            "seconds": time.perf_counter() - t0,
+        }
+        history.append(entry)
+        if progress is not None:
+            progress(entry)
+
+    record(0, np.array([best]))
+    for iteration in range(1, iterations + 1):
+        xs = es.ask()
+        graphs = [to_graph(np.asarray(x)) for x in xs]
+        scores = np.array([_score(evaluate, w, iteration) for w in graphs])
+        evaluations += len(graphs)
+        es.tell(xs, (-scores).tolist())  # cma minimises
+        k = int(np.argmax(scores))
+        if scores[k] > best:
+            best, best_w = float(scores[k]), graphs[k]
+        record(iteration, scores)
+    return best_w.copy(), history
+
+
+def evaluate_guidance(
+    map_: Map,
+    model: Model | str,
+    planner: str,
+    agents: int,
+    steps: int,
+    seeds: list[int] | tuple[int, ...],
+    w: np.ndarray,
+) -> float:
+    """Mean throughput of ``planner`` (e.g. ``"causal_pibt"``) over ``seeds`` with guidance w.
+
+    One heuristic table for w (no disk cache: every candidate graph is new), then per seed
+    a fresh uniform-goal :class:`~sjrl.world.World` and planner seeded alike, run for
+    ``steps`` timesteps, as :func:`sjrl.runner.run_seed` does in grid mode.
+    """
+    model = get_model(model) if isinstance(model, str) else model
+    w = guidance.validate(w, map_, source="candidate guidance")
+    table = HeuristicTable(map_, w, rotations=model.rotates)
+    throughputs = []
+    for seed in seeds:
+        world = World(map_, model, agents, int(seed))
+        plan = make_planner(planner, world, table, w, int(seed))
+        for _ in range(steps):
+            world.step(plan.plan(world))
+        throughputs.append(world.throughput)
+    if not throughputs:
+        raise ValueError("evaluate_guidance needs at least one seed")
+    return float(np.mean(throughputs))
+
+
+def _start_graph(
+    map_: Map, x0: str | np.ndarray, variables: np.ndarray, lo: float, hi: float
+) -> np.ndarray:
+    if isinstance(x0, str):
+        if x0 not in ("uniform", "expert"):
+            raise ValueError(f"x0 must be 'uniform', 'expert' or a [V, 5] array, got {x0!r}")
+        w = guidance.resolve(x0, map_)
+    else:
+        w = guidance.validate(x0, map_, source="x0")
+    w[variables] = np.clip(w[variables], lo, hi)
+    return w
+
+
+def _score(evaluate: Callable[[np.ndarray], float], w: np.ndarray, iteration: int) -> float:
+    # The evaluator gets its own copy, so that it cannot alter what is recorded as best.
+    value = float(evaluate(w.copy()))
+    if not np.isfinite(value):
+        raise ValueError(f"evaluate returned {value} at iteration {iteration}; need a number")
+    return value

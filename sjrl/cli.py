@@ -78,6 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_map(sub)
     _add_validate(sub)
     _add_compare(sub)
+    _add_train(sub)
     _add_bench(sub)
     return parser
 
@@ -256,8 +257,7 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
         "--levels",
         nargs="+",
         default=list(DEFAULT_LEVELS),
-        help="disturbance levels: none, delay10, delay30, low, medium, high "
-        "(default: %(default)s)",
+        help="disturbance levels: none, delay10, delay30, low, medium, high (default: %(default)s)",
     )
     p.add_argument("--agents", type=int, metavar="N", help="override [agents] count")
     p.add_argument("--steps", type=int, metavar="T", help="override [run] steps")
@@ -267,6 +267,28 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--png", metavar="PATH.png", help="draw throughput and clearance curves")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
     p.set_defaults(func=cmd_compare)
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train a learned planner (sarl: agent policy by PPO; cmaes: guidance graph)",
+        description="Train on the scenario's map, model and agent count with its [train] "
+        "table; writes NAME.pt + NAME.json (checkpoint), NAME.csv (one row per iteration: "
+        "losses/*, charts/*) and NAME.state.pt (to resume). See docs/learning.md.",
+    )
+    p.add_argument("scenario", metavar="SCENARIO.toml", help="the training scenario")
+    p.add_argument("--method", choices=("sarl", "cmaes"), help="override [train] method")
+    p.add_argument("--iterations", type=int, metavar="N", help="override [train] iterations")
+    p.add_argument(
+        "--out",
+        metavar="PATH",
+        help="checkpoint path stem (default: [train] out, else models/policies/SCENARIO-METHOD)",
+    )
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="torch device")
+    p.add_argument("--resume", action="store_true", help="continue from NAME.state.pt (sarl)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
 
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
@@ -333,7 +355,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise UsageError(f"--baseline {args.baseline}: {reason}")
 
     if scenario.execution.mode != "physics" and (out_spec.poses or out_spec.record):
-        raise UsageError("--poses and --record need [execution] mode = \"physics\"")
+        raise UsageError('--poses and --record need [execution] mode = "physics"')
     # The first seed keeps its trace when any per-run file is asked for.
     keep_trace = any(p is not None for p in (out_spec.trace, out_spec.poses, out_spec.record))
     summary = runner.run_scenario(
@@ -413,6 +435,41 @@ def cmd_compare(args: argparse.Namespace) -> int:
         _write_json(Path(args.json), document)
     if args.png:
         compare.plot(document, args.png)
+    return EXIT_OK
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from sjrl.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.method:
+        scenario = dataclasses.replace(
+            scenario, train=dataclasses.replace(scenario.train, method=args.method)
+        )
+    if args.iterations is not None and args.iterations < 1:
+        raise UsageError(f"--iterations: must be a positive integer, got {args.iterations}")
+    if args.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise UsageError("--device cuda: no CUDA device on this machine")
+        raise UsageError("--device cuda: training runs on the CPU in this version")
+    method = scenario.train.method
+    out = Path(args.out) if args.out else scenario.train.out
+    if out is None:
+        out = Path("models/policies") / f"{scenario.name}-{method}"
+    _check_writable(out.with_suffix(".json"))
+    from sjrl.learn.train import train
+
+    with _input_stage():
+        result = train(scenario, out, args.iterations, args.resume, progress=not args.quiet)
+    if not args.quiet:
+        last = result["log"][-1] if result["log"] else {}
+        figure = last.get("charts/throughput", last.get("best"))
+        print(f"trained {method}: {len(result['log'])} log rows, last throughput {figure}")
+        print(f"wrote checkpoint: {out}.pt, {out}.json; log: {out}.csv")
     return EXIT_OK
 
 
@@ -527,9 +584,7 @@ def format_physical(summary: dict[str, Any]) -> str:
     ]
     for key, title, fmt in PHYSICAL_COLUMNS:
         value = phys[key]
-        lines.append(
-            f"  {title:>20}: {fmt.format(value['mean'])} ± {fmt.format(value['std'])}"
-        )
+        lines.append(f"  {title:>20}: {fmt.format(value['mean'])} ± {fmt.format(value['std'])}")
     return "\n".join(lines)
 
 

@@ -73,6 +73,7 @@ class Setup:
     heuristic_s: float
     heuristic_cached: bool
     prepare_s: float = 0.0
+    policy: Any = None  # the trained agent policy of a learned planner, if it has one
 
 
 def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
@@ -87,6 +88,15 @@ def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
     check_agents_fit(scenario, grid_map.num_vertices)
     # Scenario paths are resolved already, so no base folder is needed here.
     guidance = resolve(str(scenario.planner.guidance), grid_map)
+    policy = None
+    if scenario.planner.checkpoint is not None:
+        from sjrl.learn.train import load_trained  # torch only for learned planners
+
+        trained_guidance, policy = load_trained(
+            scenario.planner.checkpoint, grid_map, scenario.model
+        )
+        if trained_guidance is not None:
+            guidance = trained_guidance
     if scenario.execution.mode == "physics":
         # Robot and disturbance settings that only make sense together fail here, early.
         from physics.executor import settings
@@ -96,7 +106,7 @@ def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
     heuristic = HeuristicTable(grid_map, guidance, rotations, cache_dir=cache_dir())
     heuristic_s = heuristic.build_seconds
     if warm_up:
-        _warm_up(scenario, grid_map, guidance, heuristic)
+        _warm_up(scenario, grid_map, guidance, heuristic, policy)
     return Setup(
         map=grid_map,
         guidance=guidance,
@@ -104,14 +114,15 @@ def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
         heuristic_s=heuristic_s,
         heuristic_cached=heuristic.from_cache,
         prepare_s=time.perf_counter() - start,
+        policy=policy,
     )
 
 
-def _warm_up(scenario: Scenario, grid_map: Map, guidance: np.ndarray, heuristic) -> None:
+def _warm_up(scenario: Scenario, grid_map: Map, guidance: np.ndarray, heuristic, policy) -> None:
     """Plan one throwaway timestep so that loading numba's compiled planners (~0.3 s)
     is not billed to the first seed's planner time. Touches no state a run uses."""
     world = World(grid_map, scenario.model, scenario.agents.count, 0, scenario.agents.tasks)
-    make_planner(scenario.planner.name, world, heuristic, guidance, 0).plan(world)
+    make_planner(scenario.planner.name, world, heuristic, guidance, 0, policy).plan(world)
 
 
 def run_seed(
@@ -140,7 +151,9 @@ def run_seed(
     else:
         heuristic_before, cached = setup.heuristic.build_seconds, True
     world = World(setup.map, scenario.model, scenario.agents.count, seed, scenario.agents.tasks)
-    planner = make_planner(scenario.planner.name, world, setup.heuristic, setup.guidance, seed)
+    planner = make_planner(
+        scenario.planner.name, world, setup.heuristic, setup.guidance, seed, setup.policy
+    )
     step_s = np.empty(scenario.run.steps, dtype=np.float64)
 
     def plan_step() -> np.ndarray:

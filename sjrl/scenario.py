@@ -30,7 +30,14 @@ PLANNERS: dict[str, tuple[str, ...]] = {
     "nvcs": ("r2", "robust"),
     "nacs": ("r2", "robust"),
     "pibt": ("standard", "rotation"),
+    # Learned: Causal PIBT with a trained agent policy and/or guidance graph (checkpoint).
+    "sarl": ("r2", "robust"),
+    "serl": ("r2", "robust"),
+    "sjrl": ("r2", "robust"),
+    "cmaes": ("r2", "robust"),
 }
+LEARNED_PLANNERS = ("sarl", "serl", "sjrl", "cmaes")
+TRAIN_METHODS = ("sarl", "cmaes")
 
 DEFAULT_MODEL = "r2"
 DEFAULT_STEPS = 512
@@ -44,16 +51,34 @@ FIDELITIES = ("planar", "wheels")
 # [robot] keys that override a preset's numbers (metres, seconds, radians); the names are
 # the fields of physics.robot.RobotParams.
 ROBOT_NUMBERS = (
-    "cell", "radius", "wheel_radius", "track", "v_max", "a_max", "jerk_max",
-    "yaw_rate_max", "yaw_acc_max", "yaw_jerk_max", "physics_dt", "control_dt",
-    "pos_tol", "yaw_tol",
+    "cell",
+    "radius",
+    "wheel_radius",
+    "track",
+    "v_max",
+    "a_max",
+    "jerk_max",
+    "yaw_rate_max",
+    "yaw_acc_max",
+    "yaw_jerk_max",
+    "physics_dt",
+    "control_dt",
+    "pos_tol",
+    "yaw_tol",
 )
 DISTURBANCE_LEVELS = ("none", "delay10", "delay30", "low", "medium", "high")
 # [disturbance] keys that override a level's numbers (fields of
 # physics.disturbances.DisturbanceParams); probabilities in [0, 1], the rest >= 0.
 DISTURBANCE_NUMBERS = (
-    "delay_prob", "delay_min", "delay_max", "speed_min", "speed_max",
-    "stop_rate", "stop_min", "stop_max", "wheel_noise",
+    "delay_prob",
+    "delay_min",
+    "delay_max",
+    "speed_min",
+    "speed_max",
+    "stop_rate",
+    "stop_min",
+    "stop_max",
+    "wheel_noise",
 )
 
 # Keys per table, in documentation order (also the order of "valid: ..." hints).
@@ -67,10 +92,11 @@ TABLES: dict[str, tuple[str, ...]] = {
     "robot": ("preset", "fidelity", "merge_forward", *ROBOT_NUMBERS),
     "disturbance": ("level", *DISTURBANCE_NUMBERS),
     "output": ("trace", "json", "heatmap", "poses", "record"),
+    "train": ("method", "iterations", "rollout_steps", "lr", "seed", "popsize", "out"),
 }
 # Tables and keys that later issues will add; naming them gets "not supported yet"
 # rather than "unknown", so a user knows the spelling is right.
-RESERVED_TABLES = ("train",)
+RESERVED_TABLES: tuple[str, ...] = ()
 
 
 class ScenarioError(ValueError):
@@ -295,7 +321,15 @@ class PlannerSpec:
                 key="guidance",
             )
         if self.checkpoint is not None:
-            _existing_file(self.checkpoint, "planner", "checkpoint", "checkpoint")
+            # NAME, NAME.pt or NAME.json all name the checkpoint pair NAME.pt + NAME.json.
+            if not self.checkpoint.with_suffix(".json").is_file():
+                _existing_file(self.checkpoint, "planner", "checkpoint", "checkpoint")
+        elif self.name in LEARNED_PLANNERS:
+            raise ScenarioError(
+                f"planner {self.name} needs a trained checkpoint (models/policies/NAME)",
+                table="planner",
+                key="checkpoint",
+            )
 
 
 @dataclass(frozen=True)
@@ -385,6 +419,31 @@ class DisturbanceSpec:
 
 
 @dataclass(frozen=True)
+class TrainSpec:
+    """How ``sjrl train`` trains (DESIGN.md section 8); see docs/learning.md."""
+
+    method: str = "sarl"
+    iterations: int = 20
+    rollout_steps: int = 128  # timesteps per rollout: one PPO batch (sarl)
+    lr: float = 5e-5  # agent policy learning rate (the seed paper's)
+    seed: int = 0
+    popsize: int = 8  # CMA-ES population (cmaes)
+    out: Path | None = None  # checkpoint path stem; default models/policies/SCENARIO-METHOD
+
+    def __post_init__(self) -> None:
+        _choice(self.method, TRAIN_METHODS, "train", "method")
+        for key in ("iterations", "rollout_steps", "popsize"):
+            _positive_int(getattr(self, key), "train", key)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ScenarioError(
+                f"must be a non-negative integer, got {_show(self.seed)}", table="train", key="seed"
+            )
+        _numbers({"lr": self.lr}, "train")
+        if not self.lr > 0:
+            raise ScenarioError(f"must be positive, got {_show(self.lr)}", table="train", key="lr")
+
+
+@dataclass(frozen=True)
 class OutputSpec:
     """Files to write; None means do not write it. Paths are already resolved."""
 
@@ -413,6 +472,7 @@ class Scenario:
     execution: ExecutionSpec = dataclasses.field(default_factory=ExecutionSpec)
     robot: RobotSpec = dataclasses.field(default_factory=RobotSpec)
     disturbance: DisturbanceSpec = dataclasses.field(default_factory=DisturbanceSpec)
+    train: TrainSpec = dataclasses.field(default_factory=TrainSpec)
     output: OutputSpec = dataclasses.field(default_factory=OutputSpec)
     path: Path | None = None  # the scenario file, None for dict scenarios
     name: str = "inline"  # the file stem; names runs in outputs
@@ -573,8 +633,11 @@ class Scenario:
             "robot": {
                 "preset": self.robot.preset,
                 "fidelity": self.robot.fidelity,
-                **({} if self.robot.merge_forward is None
-                   else {"merge_forward": self.robot.merge_forward}),
+                **(
+                    {}
+                    if self.robot.merge_forward is None
+                    else {"merge_forward": self.robot.merge_forward}
+                ),
                 **dict(self.robot.overrides),
             },
             "disturbance": {"level": self.disturbance.level, **dict(self.disturbance.overrides)},
@@ -716,6 +779,16 @@ def _parse(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenar
         overrides=tuple(_numbers(disturbance_numbers, "disturbance").items()),
     )
     output = OutputSpec(**{k: optional_path("output", k) for k in TABLES["output"]})
+    t = tables["train"]
+    train = TrainSpec(
+        method=_string(t.get("method", "sarl"), "train", "method"),
+        iterations=t.get("iterations", 20),
+        rollout_steps=t.get("rollout_steps", 128),
+        lr=t.get("lr", 5e-5),
+        seed=t.get("seed", 0),
+        popsize=t.get("popsize", 8),
+        out=optional_path("train", "out"),
+    )
     return Scenario(
         map=map_spec,
         agents=agents,
@@ -725,6 +798,7 @@ def _parse(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenar
         execution=execution,
         robot=robot,
         disturbance=disturbance,
+        train=train,
         output=output,
         path=path,
         name=path.stem if path is not None else "inline",

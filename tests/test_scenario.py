@@ -166,11 +166,13 @@ def test_default_planner_follows_the_model(model: str, planner: str) -> None:
     assert s.planner.name == planner
 
 
-def test_every_planner_with_every_allowed_model() -> None:
+def test_every_planner_with_every_allowed_model(tmp_path: Path) -> None:
+    (tmp_path / "p.json").write_text("{}")
     for planner, models in PLANNERS.items():
         assert set(models) <= set(MODELS)
         for model in models:
-            data = minimal(model={"name": model}, planner={"name": planner})
+            spec = {"name": planner, "checkpoint": str(tmp_path / "p")}
+            data = minimal(model={"name": model}, planner=spec)
             assert parse_scenario(data, None, Path(".")).planner.name == planner
 
 
@@ -232,10 +234,25 @@ def test_unknown_table(tmp_path: Path) -> None:
     assert message.startswith(f"{path}: unknown table [foo] (valid tables: map, agents")
 
 
-@pytest.mark.parametrize("table", ["train"])
-def test_reserved_table(tmp_path: Path, table: str) -> None:
-    path = write(tmp_path, f'[map]\ngenerator = "warehouse"\n[agents]\ncount = 1\n[{table}]\n')
-    assert error_of(path) == f"{path}: [{table}] is not supported yet"
+def test_learned_planner_needs_a_checkpoint(tmp_path: Path) -> None:
+    path = write(
+        tmp_path, '[map]\ngenerator = "warehouse"\n[agents]\ncount = 1\n[planner]\nname = "sarl"\n'
+    )
+    assert error_of(path).startswith(f"{path}: [planner] checkpoint: planner sarl needs")
+
+
+def test_train_table(tmp_path: Path) -> None:
+    path = write(
+        tmp_path,
+        '[map]\ngenerator = "warehouse"\n[agents]\ncount = 8\n'
+        '[train]\nmethod = "cmaes"\niterations = 3\npopsize = 4\nout = "m/x"\n',
+    )
+    t = load_scenario(path).train
+    assert (t.method, t.iterations, t.popsize, t.out) == ("cmaes", 3, 4, tmp_path / "m/x")
+    bad = write(
+        tmp_path, '[map]\ngenerator = "warehouse"\n[agents]\ncount = 8\n[train]\nmethod = "dqn"\n'
+    )
+    assert error_of(bad).startswith(f"{bad}: [train] method: must be one of sarl, cmaes")
 
 
 def test_unknown_top_level_key(tmp_path: Path) -> None:
@@ -329,9 +346,9 @@ def scenario_with(directory: Path, table: str, body: str) -> Path:
         ("run", "seeds = [1, 2, 1]", "[run] seeds: seeds must be distinct, 1 repeated"),
         ("run", 'seeds = "0"', "[run] seeds: must be a list of non-negative integers or a"),
         ("run", "seeds = true", "[run] seeds: must be a list of non-negative integers or a"),
-        ("execution", 'mode = "timed"', '[execution] mode: must be one of grid, physics, got'),
+        ("execution", 'mode = "timed"', "[execution] mode: must be one of grid, physics, got"),
         ("execution", 'mode = "sim"', '[execution] mode: must be one of grid, physics, got "sim"'),
-        ("execution", 'dispatch = "x"', '[execution] dispatch: must be one of adg, timed, got'),
+        ("execution", 'dispatch = "x"', "[execution] dispatch: must be one of adg, timed, got"),
         ("execution", "lead = 0", "[execution] lead: must be a positive integer, got 0"),
         ("robot", 'preset = "fast"', '[robot] preset: must be one of default, smart, got "fast"'),
         ("robot", 'fidelity = "x"', '[robot] fidelity: must be one of planar, wheels, got "x"'),

@@ -64,8 +64,12 @@ def save(stem: str | Path, ckpt: Checkpoint) -> tuple[Path, Path]:
     return pt, meta_path
 
 
-def load(stem: str | Path, map_: Map | None = None, model: str | None = None,
-         obs_layout: str | None = None) -> Checkpoint:
+def load(
+    stem: str | Path,
+    map_: Map | None = None,
+    model: str | None = None,
+    obs_layout: str | None = None,
+) -> Checkpoint:
     """Read a checkpoint; CheckpointError if it does not fit ``map_``/``model``/layout."""
     import torch
 

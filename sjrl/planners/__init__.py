@@ -6,12 +6,23 @@ from sjrl.planners.base import Planner
 from sjrl.planners.causal_pibt import CausalPIBT
 from sjrl.planners.pibt import PIBT
 from sjrl.planners.shields import NACS, NVCS
+from sjrl.scenario import LEARNED_PLANNERS
 
 PLANNER_CLASSES: dict[str, type[Planner]] = {p.name: p for p in (CausalPIBT, NVCS, NACS, PIBT)}
 
 
-def make_planner(name: str, world, heuristic, guidance, seed: int = 0) -> Planner:
-    """The planner called ``name`` for ``world``; ValueError for unknown names or models."""
+def make_planner(name: str, world, heuristic, guidance, seed: int = 0, policy=None) -> Planner:
+    """The planner called ``name`` for ``world``; ValueError for unknown names or models.
+
+    The learned planners (sarl, serl, sjrl, cmaes) are Causal PIBT with a trained agent
+    ``policy`` (sjrl.learn.policy.AgentPolicy, or None) and a trained ``guidance`` graph.
+    """
+    if name in LEARNED_PLANNERS:
+        from sjrl.learn.policy import LearnedCausalPIBT  # torch only when asked for
+
+        planner = LearnedCausalPIBT(world, heuristic, guidance, seed, policy)
+        planner.name = name
+        return planner
     try:
         cls = PLANNER_CLASSES[name]
     except KeyError:

@@ -1,0 +1,295 @@
+"""``sjrl train``: SARL (agent policy by PPO inside Causal PIBT) and the CMA-ES guidance
+baseline, with CSV logs, resumable checkpoints and seeded determinism.
+
+SARL, top to bottom (CleanRL style): each iteration runs one rollout of
+``[train] rollout_steps`` timesteps with a fresh seed; Causal PIBT is part of the
+environment and asks the policy for the FREE agents' next vertices. Rewards per agent and
+timestep: -1, plus the progress ``dist(s_t, g) - dist(s_t+1, g)`` in unit-cost timesteps
+(summed between an agent's decisions this is the progress from decision to decision), plus
+the mean reward of the agents in its 5x5 view. Advantages by decision-point GAE, then a
+PPO update (lr, clip 0.2, GAE lambda 0.95, gamma 0.99, max grad norm 1, target KL 0.02).
+The guidance graph stays uniform (the warm-up setting of the seed paper).
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from sjrl.grid import Map, load_map
+from sjrl.guidance import HeuristicTable, resolve
+from sjrl.kinematics import get_model
+from sjrl.learn import checkpoint as ckpt
+from sjrl.learn.cmaes import evaluate_guidance, optimise_guidance
+from sjrl.learn.networks import AgentNet, CriticNet, as_tensors
+from sjrl.learn.obs import OBS_LAYOUT, neighbours
+from sjrl.learn.policy import AgentPolicy, LearnedCausalPIBT
+from sjrl.learn.ppo import PPOConfig, decision_gae, make_optimizer, ppo_update, shared_rewards
+from sjrl.scenario import Scenario
+from sjrl.world import World
+
+
+def load_trained(path: Path, map_: Map, model: str) -> tuple[np.ndarray | None, Any]:
+    """(guidance graph or None, AgentPolicy or None) of a checkpoint for this map/model."""
+    c = ckpt.load(path, map_, model, OBS_LAYOUT)
+    policy = None
+    if c.agent_state is not None:
+        actor = AgentNet(**c.meta.get("actor_config", {}))
+        actor.load_state_dict(c.agent_state)
+        actor.eval()
+        policy = AgentPolicy(map_, actor)
+    return c.guidance, policy
+
+
+@dataclass
+class Rollout:
+    """One rollout's buffers, [T, N, ...], and its throughput."""
+
+    obs: np.ndarray
+    cand: np.ndarray
+    mask: np.ndarray
+    nbr_index: list[np.ndarray]
+    nbr_valid: list[np.ndarray]
+    actions: np.ndarray
+    logp: np.ndarray
+    values: np.ndarray
+    decision: np.ndarray
+    rewards: np.ndarray
+    last_values: np.ndarray
+    throughput: float
+    seconds: float
+
+
+def rollout(
+    map_: Map, model: str, agents: int, steps: int, seed: int, policy: AgentPolicy,
+    heuristic: HeuristicTable, distance: HeuristicTable, w: np.ndarray, gen: torch.Generator,
+) -> Rollout:  # fmt: skip
+    """Run Causal PIBT with the sampling policy for ``steps`` timesteps, recording all."""
+    start = time.perf_counter()
+    world = World(map_, model, agents, seed=seed)
+    planner = LearnedCausalPIBT(world, heuristic, w, seed)
+    v = policy.builder.view
+    obs = np.zeros((steps, agents, 7, v, v), np.float32)
+    cand = np.zeros((steps, agents, 5), np.float32)
+    mask = np.zeros((steps, agents, 5), bool)
+    actions = np.zeros((steps, agents), np.int64)
+    logp = np.zeros((steps, agents), np.float32)
+    values = np.zeros((steps, agents), np.float32)
+    decision = np.zeros((steps, agents), bool)
+    rewards = np.zeros((steps, agents), np.float32)
+    nbr_index, nbr_valid = [], []
+    states = 4 * world.pos + world.ori if world.model.rotates else world.pos
+    for t in range(steps):
+        inputs = policy.inputs(world, planner)
+        with torch.no_grad():
+            tensors = as_tensors(inputs)
+            logits = policy.logits(*tensors)
+            values[t] = policy.critic(*tensors).numpy()
+            dist = torch.distributions.Categorical(logits=logits)
+            choice = torch.multinomial(dist.probs, 1, generator=gen).squeeze(1)
+            logp[t] = dist.log_prob(choice).numpy()
+        obs[t], cand[t], mask[t] = inputs.obs, inputs.cand, inputs.mask
+        nbr_index.append(inputs.nbr_index)
+        nbr_valid.append(inputs.nbr_valid)
+        actions[t] = choice.numpy()
+        decision[t] = planner.subgoal == world.pos  # FREE agents choose this timestep
+        goals = world.goal.copy()
+        table, row = distance.rows(goals)
+        before = table[row, states]
+        world.step(planner.plan(world, AgentPolicy.proposals(world, actions[t])))
+        states = 4 * world.pos + world.ori if world.model.rotates else world.pos
+        progress = before - table[row, states]  # dist to the goal held at t
+        own = -1.0 + progress
+        rewards[t] = shared_rewards(own, *neighbours(world, 2))
+    with torch.no_grad():
+        last = policy.critic(*as_tensors(policy.inputs(world, planner))).numpy()
+    return Rollout(obs, cand, mask, nbr_index, nbr_valid, actions, logp, values, decision,
+                   rewards, last, world.throughput, time.perf_counter() - start)  # fmt: skip
+
+
+def _pad_neighbours(index: list[np.ndarray], valid: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+    k = max(1, max(i.shape[1] for i in index))
+    n = index[0].shape[0]
+    out_i = np.tile(np.arange(n)[None, :, None], (len(index), 1, k))
+    out_v = np.zeros((len(index), n, k), bool)
+    for t, (i, ok) in enumerate(zip(index, valid, strict=True)):
+        out_i[t, :, : i.shape[1]] = i
+        out_v[t, :, : i.shape[1]] = ok
+    return out_i, out_v
+
+
+def agent_update(policy: AgentPolicy, optimizer, roll: Rollout, config: PPOConfig, gen):
+    """PPO on one rollout; minibatches are rows (agent-timesteps), forward by timestep."""
+    steps, n = roll.actions.shape
+    adv, ret = decision_gae(roll.rewards, roll.values, roll.decision, roll.last_values,
+                            config.gamma, config.gae_lambda)  # fmt: skip
+    nbr_i, nbr_v = _pad_neighbours(roll.nbr_index, roll.nbr_valid)
+    obs = torch.from_numpy(roll.obs)
+    cand = torch.from_numpy(roll.cand)
+    mask = torch.from_numpy(roll.mask)
+    nbr_i, nbr_v = torch.from_numpy(nbr_i), torch.from_numpy(nbr_v)
+
+    def flat(x):
+        return torch.as_tensor(np.asarray(x)).reshape(steps * n, *np.asarray(x).shape[2:])
+
+    batch = {
+        "actions": flat(roll.actions),
+        "logp_old": flat(roll.logp),
+        "advantages": flat(adv).float(),
+        "returns": flat(ret).float(),
+        "values": flat(roll.values),
+        "masks": flat(roll.mask),
+        "valid": flat(roll.decision),
+    }
+
+    def forward(mb):
+        # Communication needs every agent of a timestep: run whole timesteps, pick rows.
+        rows = mb["index"]
+        ts = torch.unique(rows // n)
+        k = nbr_i.shape[2]
+        offset = (torch.arange(ts.numel()) * n).view(-1, 1, 1)
+        index = (nbr_i[ts] + offset).reshape(-1, k)
+        args = (obs[ts].reshape(-1, *obs.shape[2:]), cand[ts].reshape(-1, 5), index,
+                nbr_v[ts].reshape(-1, k), mask[ts].reshape(-1, 5))  # fmt: skip
+        logits = policy.logits(*args)
+        value = policy.critic(*args)
+        local = torch.searchsorted(ts, rows // n) * n + rows % n
+        return logits[local], value[local]
+
+    return ppo_update(policy.actor, policy.critic, optimizer, batch, config, forward, gen)
+
+
+def train(scenario: Scenario, out: Path, iterations: int | None = None, resume: bool = False,
+          progress: bool = True) -> dict[str, Any]:  # fmt: skip
+    """Train ``scenario.train.method``; writes ``out``.pt/.json and ``out``.csv."""
+    spec = scenario.train
+    iterations = spec.iterations if iterations is None else iterations
+    map_ = load_map(scenario.map.spec())
+    torch.manual_seed(spec.seed)
+    torch.set_num_threads(1)  # rollouts are small; one thread is the fair, repeatable choice
+    if spec.method == "cmaes":
+        return _train_cmaes(scenario, map_, out, iterations, progress)
+    return _train_sarl(scenario, map_, out, iterations, resume, progress)
+
+
+def _meta(scenario: Scenario, map_: Map, method: str, extra: dict) -> dict[str, Any]:
+    return {
+        "method": method,
+        "map": map_.name,
+        "map_digest": map_.digest(),
+        "model": scenario.model,
+        "agents": scenario.agents.count,
+        "obs_layout": OBS_LAYOUT,
+        "train": scenario.to_dict().get("train"),
+        "command": " ".join(["sjrl", *sys.argv[1:]]) if sys.argv else "",
+        **extra,
+    }
+
+
+def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, Any]:
+    spec = scenario.train
+    model, agents, steps = scenario.model, scenario.agents.count, spec.rollout_steps
+    rotates = get_model(model).rotates
+    w = resolve("uniform", map_)
+    heuristic = HeuristicTable(map_, w, rotations=rotates)
+    distance = HeuristicTable(map_, None, rotations=rotates, unit_cost=True)
+    policy = AgentPolicy(map_, AgentNet(), CriticNet())
+    config = PPOConfig(lr=spec.lr, rollout_steps=steps)
+    optimizer = make_optimizer(list(policy.actor.parameters()) + list(policy.critic.parameters()),
+                               config)  # fmt: skip
+    gen = torch.Generator().manual_seed(spec.seed)
+    start_it, log_rows = 0, []
+    state_path = Path(out).with_suffix(".state.pt")
+    if resume and state_path.is_file():
+        state = torch.load(state_path, weights_only=False)
+        policy.actor.load_state_dict(state["actor"])
+        policy.critic.load_state_dict(state["critic"])
+        optimizer.load_state_dict(state["optimizer"])
+        gen.set_state(state["generator"])
+        start_it, log_rows = state["iteration"], state["log"]
+    bar = _bar(progress, iterations, start_it)
+    for it in range(start_it, iterations):
+        roll = rollout(map_, model, agents, steps, spec.seed * 100003 + it, policy, heuristic,
+                       distance, w, gen)  # fmt: skip
+        t0 = time.perf_counter()
+        metrics = agent_update(policy, optimizer, roll, config, gen)
+        row = {
+            "iteration": it + 1,
+            "charts/throughput": roll.throughput,
+            "charts/decisions": int(roll.decision.sum()),
+            "charts/agent_steps_per_s": agents * steps / roll.seconds,
+            "charts/update_s": time.perf_counter() - t0,
+            **metrics,
+        }
+        log_rows.append(row)
+        _write_csv(Path(out).with_suffix(".csv"), log_rows)
+        torch.save({"actor": policy.actor.state_dict(), "critic": policy.critic.state_dict(),
+                    "optimizer": optimizer.state_dict(), "generator": gen.get_state(),
+                    "iteration": it + 1, "log": log_rows}, state_path)  # fmt: skip
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(throughput=f"{roll.throughput:.3f}")
+    if bar is not None:
+        bar.close()
+    final = log_rows[-1] if log_rows else {}
+    meta = _meta(scenario, map_, "sarl", {
+        "actor_config": policy.actor.config, "ppo": config.to_dict(),
+        "iterations": iterations, "final": final,
+    })  # fmt: skip
+    ckpt.save(out, ckpt.Checkpoint(meta, policy.actor.state_dict(), policy.critic.state_dict()))
+    return {"method": "sarl", "out": str(out), "log": log_rows}
+
+
+def _train_cmaes(scenario, map_, out, iterations, progress) -> dict[str, Any]:
+    spec = scenario.train
+    evaluate = functools.partial(
+        evaluate_guidance, map_, scenario.model, "causal_pibt", scenario.agents.count,
+        spec.rollout_steps, tuple(range(spec.seed, spec.seed + 2)),
+    )  # fmt: skip
+    bar = _bar(progress, iterations + 1, 0)
+    log_rows: list[dict] = []
+
+    def report(entry):
+        log_rows.append(entry)
+        _write_csv(Path(out).with_suffix(".csv"), log_rows)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(best=f"{entry['best']:.3f}")
+
+    x0 = (
+        str(scenario.planner.guidance)
+        if scenario.planner.guidance in ("uniform", "expert")
+        else "uniform"
+    )
+    best, history = optimise_guidance(map_, evaluate, iterations, popsize=spec.popsize,
+                                      seed=spec.seed, x0=x0, progress=report)  # fmt: skip
+    if bar is not None:
+        bar.close()
+    meta = _meta(scenario, map_, "cmaes", {"iterations": iterations, "final": history[-1]})
+    ckpt.save(out, ckpt.Checkpoint(meta, guidance=best))
+    return {"method": "cmaes", "out": str(out), "log": history}
+
+
+def _bar(progress: bool, total: int, done: int):
+    if not (progress and sys.stderr.isatty()):
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=done, unit="it", file=sys.stderr)
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, keys)
+        writer.writeheader()
+        writer.writerows(rows)

@@ -1,0 +1,131 @@
+"""End to end: sjrl train (sarl, cmaes), checkpoints, learned planners in sjrl run."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sjrl import cli
+from sjrl.grid import Map, generate
+from sjrl.guidance import HeuristicTable, uniform
+from sjrl.learn import checkpoint as ckpt
+from sjrl.learn.policy import AgentPolicy, LearnedCausalPIBT
+from sjrl.learn.train import load_trained, train
+from sjrl.scenario import load_scenario
+from sjrl.world import World
+
+SCENARIO = """
+[map]
+generator = "warehouse:rows=1,cols=2"
+[agents]
+count = 6
+[run]
+steps = 12
+seeds = 2
+[train]
+method = "{method}"
+iterations = 2
+rollout_steps = 8
+lr = 1e-3
+popsize = 4
+"""
+
+
+def write(tmp_path: Path, method: str = "sarl") -> Path:
+    path = tmp_path / "t.toml"
+    path.write_text(SCENARIO.format(method=method))
+    return path
+
+
+@pytest.fixture(scope="module")
+def sarl(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("sarl")
+    scenario = load_scenario(write(tmp))
+    out = tmp / "ck" / "s"
+    result = train(scenario, out, progress=False)
+    return {"tmp": tmp, "out": out, "result": result, "scenario": scenario}
+
+
+def test_sarl_writes_checkpoint_and_log(sarl):
+    out = sarl["out"]
+    assert out.with_suffix(".pt").is_file() and out.with_suffix(".json").is_file()
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["method"] == "sarl" and meta["model"] == "r2" and meta["agents"] == 6
+    with out.with_suffix(".csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["iteration"]) for r in rows] == [1, 2]
+    assert {"losses/policy", "losses/value", "charts/throughput"} <= rows[0].keys()
+    assert all(np.isfinite(float(r["losses/value"])) for r in rows)
+
+
+def test_sarl_resume_continues_where_it_stopped(sarl):
+    scenario, out = sarl["scenario"], sarl["out"]
+    result = train(scenario, out, iterations=3, resume=True, progress=False)
+    assert [row["iteration"] for row in result["log"]] == [1, 2, 3]
+    # The first two rows come from the state file, unchanged.
+    assert result["log"][:2] == sarl["result"]["log"][:2]
+
+
+def test_sarl_is_deterministic_by_seed(tmp_path, sarl):
+    again = train(sarl["scenario"], tmp_path / "again", progress=False)
+    for a, b in zip(again["log"], sarl["result"]["log"], strict=True):
+        assert a["charts/throughput"] == b["charts/throughput"]
+        assert a["losses/policy"] == pytest.approx(b["losses/policy"], rel=1e-5, abs=1e-7)
+
+
+def test_checkpoint_mismatch_is_a_clear_error(sarl):
+    other_map = generate("warehouse:rows=1,cols=3")
+    with pytest.raises(ckpt.CheckpointError, match="trained on map"):
+        load_trained(sarl["out"], other_map, "r2")
+    same_map = generate("warehouse:rows=1,cols=2")
+    with pytest.raises(ckpt.CheckpointError, match="trained for model 'r2', not 'robust'"):
+        load_trained(sarl["out"], same_map, "robust")
+    with pytest.raises(ckpt.CheckpointError, match="not found"):
+        load_trained(sarl["tmp"] / "nope", same_map, "r2")
+    guidance, policy = load_trained(sarl["out"], same_map, "r2")
+    assert guidance is None and isinstance(policy, AgentPolicy)
+
+
+def test_learned_planner_runs_from_the_cli(sarl, capsys, tmp_path):
+    scen = tmp_path / "e.toml"
+    scen.write_text(
+        SCENARIO.format(method="sarl") + f'[planner]\nname = "sarl"\ncheckpoint = "{sarl["out"]}"\n'
+    )
+    out = tmp_path / "e.json"
+    assert cli.main(["run", str(scen), "--quiet", "--json", str(out)]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["planner"] == "sarl" and summary["throughput"]["mean"] >= 0
+
+
+def test_untrained_policy_inside_causal_pibt_stays_legal():
+    m = Map.from_text("......\n.@@.@.\n......\n.@..@.\n......")
+    world = World(m, "r2", 8, seed=3)
+    w = uniform(m)
+    planner = LearnedCausalPIBT(world, HeuristicTable(m, w, rotations=True), w, 3, AgentPolicy(m))
+    for _ in range(20):
+        world.step(planner.plan(world))  # raises IllegalMove on an illegal joint move
+
+
+def test_cmaes_checkpoint_carries_a_guidance_graph(tmp_path):
+    scenario = load_scenario(write(tmp_path, "cmaes"))
+    out = tmp_path / "c"
+    result = train(scenario, out, progress=False)
+    assert [e["iteration"] for e in result["log"]] == [0, 1, 2]
+    m = generate("warehouse:rows=1,cols=2")
+    guidance, policy = load_trained(out, m, "r2")
+    assert policy is None and guidance.shape == (m.num_vertices, 5)
+    finite = guidance[np.isfinite(guidance)]
+    assert finite.min() >= 1.0 and finite.max() <= 10.0
+
+
+def test_train_cli_errors(tmp_path, capsys):
+    scen = write(tmp_path)
+    assert cli.main(["train", str(scen), "--device", "cuda", "--quiet"]) == 2
+    assert cli.main(["train", str(scen), "--iterations", "0", "--quiet"]) == 2
+    assert cli.main(["train", str(tmp_path / "missing.toml")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("sjrl: error:") == 3

@@ -61,7 +61,9 @@ TIME_CAP_FACTOR = 10.0
 TIMED_GRACE_STEPS = 5
 
 # Robot states.
-IDLE_STATE, DELAYED, TURNING, DRIVING = 0, 1, 2, 3
+# ALIGNED: a member of a rotation cycle that faces its move and waits for the others, so
+# that the whole cycle drives off together (a member still turning would be run into).
+IDLE_STATE, DELAYED, TURNING, DRIVING, ALIGNED = 0, 1, 2, 3, 4
 
 
 def settings(scenario: Scenario) -> tuple[RobotParams, DisturbanceParams]:
@@ -255,7 +257,7 @@ class Executor:
     def _begin(self, robot: int, t0: float) -> None:
         """Start the primitive of the robot's current node at profile time ``t0``."""
         node = int(self.node[robot])
-        adg, p = self.adg, self.params
+        adg = self.adg
         start = self._grid_pose(int(adg.from_vertex[node]), self.yaw[robot])
         if adg.kind[node] == MOVE:
             heading = self._heading(node)
@@ -264,17 +266,36 @@ class Executor:
                 self.prims.start(robot, ROTATE, start[None], turn, t0)
                 self.state[robot] = TURNING
                 return
-            cells = 1
-            if p.merge_forward and self.dispatch == "adg":
-                self.drive[robot] = self._merge(robot, node)
-                cells = len(self.drive[robot])  # later nodes start as cells are passed
-                self.merged[robot] = cells > 1
-            self.prims.start(robot, FORWARD, start[None], cells * p.cell, t0)
-            self.state[robot] = DRIVING
+            if adg.group[node] >= 0 and self.dispatch == "adg":
+                self.state[robot] = ALIGNED
+                return
+            self._drive(robot, t0)
         else:
             turn = wrap_angle(-adg.o_after[node] * math.pi / 2 - self.yaw[robot])
             self.prims.start(robot, ROTATE, start[None], turn, t0)
             self.state[robot] = TURNING
+
+    def _drive(self, robot: int, t0: float) -> None:
+        """Start the forward primitive of the robot's current (move) node."""
+        node = int(self.node[robot])
+        p = self.params
+        start = self._grid_pose(int(self.adg.from_vertex[node]), self.yaw[robot])
+        cells = 1
+        if p.merge_forward and self.dispatch == "adg":
+            self.drive[robot] = self._merge(robot, node)
+            cells = len(self.drive[robot])  # later nodes start as cells are passed
+            self.merged[robot] = cells > 1
+        self.prims.start(robot, FORWARD, start[None], cells * p.cell, t0)
+        self.state[robot] = DRIVING
+
+    def _launch_cycles(self) -> None:
+        """Start the drives of every rotation cycle whose members all face their moves."""
+        aligned = np.flatnonzero(self.state == ALIGNED)
+        for g in np.unique(self.adg.group[self.node[aligned]]):
+            members = self.adg.agent[self.adg.group_members(int(g))]
+            if (self.state[members] == ALIGNED).all():
+                for robot in members:
+                    self._drive(int(robot), self.clock[robot])
 
     def _merge(self, robot: int, node: int) -> list[int]:
         """The node and the following forward moves in the same direction that the ADG has
@@ -405,6 +426,8 @@ class Executor:
                 break
             poses = self._control(dt)
             self._complete(poses)
+            if self.dispatch == "adg":
+                self._launch_cycles()
             if self.dispatch == "adg":
                 waiting = (self.state == IDLE_STATE) & (self.adg.next_nodes() >= 0)
                 self.adg_wait_s += dt * int(np.count_nonzero(waiting))

@@ -345,3 +345,28 @@ def test_timed_dispatch_without_disturbances_keeps_its_schedule():
     assert p["contacts"] == 0
     assert p["goals"] == result["finished"]
     assert p["executed_over_planned"] == pytest.approx(1.0, abs=0.05)
+
+
+def test_a_rotation_cycle_that_must_turn_first_drives_off_together():
+    # Four robots on a 2x2 block rotate one place clockwise (legal under standard), each
+    # facing East: two must turn before they move. Without the cycle barrier the ones
+    # that need no turn drive into the ones still turning.
+    from sjrl.grid import Map
+    from sjrl.kinematics import MOVE_E, MOVE_N, MOVE_S, MOVE_W
+    from sjrl.world import World
+
+    m = Map.from_text("....\n....\n....\n....")
+    world = World(m, "standard", 4, seed=0)
+    world.pos = np.array([m.vertex(1, 1), m.vertex(1, 2), m.vertex(2, 2), m.vertex(2, 1)])
+    world._history_pos = [world.pos.copy()]
+    clockwise = {(1, 1): MOVE_E, (1, 2): MOVE_S, (2, 2): MOVE_W, (2, 1): MOVE_N}
+
+    def plan_step():
+        return world.step(np.array([clockwise[tuple(m.cells[v])] for v in world.pos]))
+
+    params, disturbance = settings(parse_scenario(
+        {"map": {"generator": "empty:4x4"}, "agents": {"count": 4}}, None, Path(".")
+    ))  # fmt: skip
+    result = Executor(world, plan_step, params, disturbance, steps=4).run()
+    assert not result["incomplete"]
+    assert result["contacts"] == 0 and result["min_clearance_m"] > 0

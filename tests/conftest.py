@@ -116,3 +116,23 @@ def first_goal_times(world: World) -> list[int | None]:
 def cells(world: World, pos: np.ndarray | None = None) -> list[Cell]:
     pos = world.pos if pos is None else pos
     return [tuple(int(x) for x in world.map.cells[v]) for v in pos]
+
+
+def run_cli(capsys, *argv) -> tuple[int, str, str]:
+    """Run ``sjrl`` in-process; (exit code, stdout, stderr)."""
+    from sjrl import cli
+
+    code = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_one_line_error(code: int, err: str, *fragments: str) -> None:
+    """Exit code 2 and one ``sjrl: error:`` line, without a traceback, naming fragments."""
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("sjrl: error: ")
+    assert "Traceback" not in err
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])

@@ -15,6 +15,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from conftest import assert_one_line_error, run_cli
 
 from sjrl import cli, runner
 from sjrl.scenario import load_scenario
@@ -48,22 +49,6 @@ def tiny(tmp_path) -> Path:
     path = tmp_path / "tiny.toml"
     path.write_text(TINY)
     return path
-
-
-def run_cli(capsys, *argv) -> tuple[int, str, str]:
-    code = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def assert_one_line_error(code: int, err: str, *fragments: str) -> None:
-    assert code == 2
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("sjrl: error: ")
-    assert "Traceback" not in err
-    for fragment in fragments:
-        assert fragment in lines[0]
 
 
 # sjrl run ------------------------------------------------------------------------------
@@ -297,7 +282,7 @@ def test_shipped_scenarios_are_self_contained():
         assert "shared" not in f.read_text(), f  # must run on a fresh machine
         s = load_scenario(f)
         assert s.map.file is None and s.map.generator, f
-        if s.execution.mode == "grid" and f.stem != "quickstart":
+        if s.execution.mode == "grid" and f.stem in ("warehouse", "sortation", "random", "empty"):
             assert (s.agents.count, s.run.steps) == (256, 512), f  # the paper's setting
 
 

@@ -272,13 +272,13 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "train",
-        help="train a learned planner (sarl: agent policy by PPO; cmaes: guidance graph)",
+        help="train a learned planner (sarl: agent policy; serl: guidance network; cmaes: GGO)",
         description="Train on the scenario's map, model and agent count with its [train] "
         "table; writes NAME.pt + NAME.json (checkpoint), NAME.csv (one row per iteration: "
         "losses/*, charts/*) and NAME.state.pt (to resume). See docs/learning.md.",
     )
     p.add_argument("scenario", metavar="SCENARIO.toml", help="the training scenario")
-    p.add_argument("--method", choices=("sarl", "cmaes"), help="override [train] method")
+    p.add_argument("--method", choices=("sarl", "serl", "cmaes"), help="override [train] method")
     p.add_argument("--iterations", type=int, metavar="N", help="override [train] iterations")
     p.add_argument(
         "--out",

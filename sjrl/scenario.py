@@ -37,7 +37,7 @@ PLANNERS: dict[str, tuple[str, ...]] = {
     "cmaes": ("r2", "robust"),
 }
 LEARNED_PLANNERS = ("sarl", "serl", "sjrl", "cmaes")
-TRAIN_METHODS = ("sarl", "cmaes")
+TRAIN_METHODS = ("sarl", "serl", "cmaes")
 
 DEFAULT_MODEL = "r2"
 DEFAULT_STEPS = 512
@@ -641,6 +641,15 @@ class Scenario:
                 **dict(self.robot.overrides),
             },
             "disturbance": {"level": self.disturbance.level, **dict(self.disturbance.overrides)},
+            "train": {
+                "method": self.train.method,
+                "iterations": self.train.iterations,
+                "rollout_steps": self.train.rollout_steps,
+                "lr": self.train.lr,
+                "seed": self.train.seed,
+                "popsize": self.train.popsize,
+                "out": text(self.train.out),
+            },
             "output": {k: text(getattr(self.output, k)) for k in TABLES["output"]},
         }
 

@@ -129,3 +129,18 @@ def test_train_cli_errors(tmp_path, capsys):
     assert cli.main(["train", str(tmp_path / "missing.toml")]) == 2
     err = capsys.readouterr().err
     assert err.count("sjrl: error:") == 3
+
+
+def test_serl_checkpoint_carries_the_mean_guidance_graph(tmp_path):
+    scenario = load_scenario(write(tmp_path, "serl"))
+    out = tmp_path / "g"
+    result = train(scenario, out, progress=False)
+    assert [row["iteration"] for row in result["log"]] == [1, 2]
+    assert all("losses/policy" in row for row in result["log"])
+    m = generate("warehouse:rows=1,cols=2")
+    guidance, policy = load_trained(out, m, "r2")
+    assert policy is None
+    finite = guidance[np.isfinite(guidance)]
+    assert finite.min() >= 1.0 and finite.max() <= 10.0
+    # Invalid edges (into obstacles) stay infinite, exactly where the map has no edge.
+    assert (np.isinf(guidance[:, :4]) == (m.nbr < 0)).all()

@@ -177,6 +177,8 @@ def train(scenario: Scenario, out: Path, iterations: int | None = None, resume: 
     torch.set_num_threads(1)  # rollouts are small; one thread is the fair, repeatable choice
     if spec.method == "cmaes":
         return _train_cmaes(scenario, map_, out, iterations, progress)
+    if spec.method == "serl":
+        return _train_serl(scenario, map_, out, iterations, progress)
     return _train_sarl(scenario, map_, out, iterations, resume, progress)
 
 
@@ -276,6 +278,86 @@ def _train_cmaes(scenario, map_, out, iterations, progress) -> dict[str, Any]:
     meta = _meta(scenario, map_, "cmaes", {"iterations": iterations, "final": history[-1]})
     ckpt.save(out, ckpt.Checkpoint(meta, guidance=best))
     return {"method": "cmaes", "out": str(out), "log": history}
+
+
+def guidance_features(map_: Map, model: str, agents: int, steps: int, seed: int) -> np.ndarray:
+    """The guidance network's input [3, H, W]: obstacles, and the visitation and traversal
+    frequencies (each scaled to [0, 1]) of a warm-up run of causal_pibt on uniform costs."""
+    w = resolve("uniform", map_)
+    world = World(map_, model, agents, seed=seed)
+    planner = LearnedCausalPIBT(world, HeuristicTable(map_, w, get_model(model).rotates), w, seed)
+    for _ in range(steps):
+        world.step(planner.plan(world))
+    visits = world.occupancy.astype(np.float64)
+    moves = visits - world.wait_count  # timesteps spent moving or rotating, per vertex
+    features = np.zeros((3, map_.height, map_.width), np.float32)
+    features[0] = map_.blocked
+    rows, cols = map_.cells[:, 0], map_.cells[:, 1]
+    features[1, rows, cols] = visits / max(visits.max(), 1.0)
+    features[2, rows, cols] = moves / max(moves.max(), 1.0)
+    return features
+
+
+def _train_serl(scenario, map_, out, iterations, progress) -> dict[str, Any]:
+    """SERL: the guidance network as a one-step bandit. Each iteration samples ``popsize``
+    guidance graphs, scores each by the throughput of causal_pibt (the agents' shared
+    reward), and takes a PPO step with the normalised returns as advantages."""
+    from sjrl.learn.networks import GuidanceNet, valid_edges
+    from sjrl.learn.ppo import GUIDANCE_PPO, gaussian_logp_entropy
+
+    spec = scenario.train
+    model, agents, steps = scenario.model, scenario.agents.count, spec.rollout_steps
+    features = torch.from_numpy(guidance_features(map_, model, agents, steps, spec.seed))
+    net = GuidanceNet(in_channels=3)
+    if scenario.planner.guidance == "expert":
+        net.from_expert(resolve("expert", map_))
+    optimizer = make_optimizer(net.parameters(), GUIDANCE_PPO)
+    gen = torch.Generator().manual_seed(spec.seed)
+    seeds = tuple(range(spec.seed, spec.seed + 2))
+    evaluate = functools.partial(
+        evaluate_guidance, map_, model, "causal_pibt", agents, steps, seeds
+    )
+    valid = torch.from_numpy(valid_edges(map_))
+    bar = _bar(progress, iterations, 0)
+    log_rows: list[dict] = []
+    for it in range(iterations):
+        t0 = time.perf_counter()
+        samples = [net.sample(features, map_, gen, return_raw=True) for _ in range(spec.popsize)]
+        returns = torch.tensor([evaluate(w) for w, _ in samples], dtype=torch.float32)
+        x = torch.stack([raw for _, raw in samples])
+        with torch.no_grad():
+            logp_old = torch.stack([net.log_prob(features, map_, raw) for raw in x])
+
+        def forward(mb):
+            mean, std = net.distribution(features, map_)
+            n = mb["actions"].shape[0]
+            logp, entropy = gaussian_logp_entropy(
+                mean.expand(n, -1, -1), std.log().expand(n, -1, -1), mb["actions"],
+                valid.expand(n, -1, -1),
+            )  # fmt: skip
+            return logp, entropy, None
+
+        batch = {"actions": x, "logp_old": logp_old, "advantages": returns, "returns": returns}
+        metrics = ppo_update(None, None, optimizer, batch, GUIDANCE_PPO, forward, gen)
+        row = {
+            "iteration": it + 1,
+            "charts/throughput": float(returns.mean()),
+            "charts/throughput_best_sample": float(returns.max()),
+            "charts/iteration_s": time.perf_counter() - t0,
+            **metrics,
+        }
+        log_rows.append(row)
+        _write_csv(Path(out).with_suffix(".csv"), log_rows)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(throughput=f"{row['charts/throughput']:.3f}")
+    if bar is not None:
+        bar.close()
+    meta = _meta(scenario, map_, "serl", {"iterations": iterations, "final": log_rows[-1],
+                                         "ppo": GUIDANCE_PPO.to_dict()})  # fmt: skip
+    guidance = net.mean_costs(features, map_)  # means at inference
+    ckpt.save(out, ckpt.Checkpoint(meta, guidance_state=net.state_dict(), guidance=guidance))
+    return {"method": "serl", "out": str(out), "log": log_rows}
 
 
 def _bar(progress: bool, total: int, done: int):

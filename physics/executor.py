@@ -415,11 +415,8 @@ class Executor:
                 self._dispatch_adg()
             else:
                 self._dispatch_timed()
-            if (
-                self.world.t >= self.steps
-                and self.adg.total_pending == 0
-                and not (self.state != IDLE_STATE).any()
-            ):
+            done = self.adg.total_pending == 0 and (self.state == IDLE_STATE).all()
+            if self.world.t >= self.steps and done:
                 break
             if self.t > cap:
                 incomplete = True
@@ -428,7 +425,6 @@ class Executor:
             self._complete(poses)
             if self.dispatch == "adg":
                 self._launch_cycles()
-            if self.dispatch == "adg":
                 waiting = (self.state == IDLE_STATE) & (self.adg.next_nodes() >= 0)
                 self.adg_wait_s += dt * int(np.count_nonzero(waiting))
                 if self.t >= next_deadlock_check:

@@ -79,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_validate(sub)
     _add_compare(sub)
     _add_train(sub)
+    _add_eval(sub)
     _add_bench(sub)
     return parser
 
@@ -291,6 +292,41 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_train)
 
 
+def _add_eval(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "eval",
+        help="throughput against agents for NORL and the learned planners",
+        description="Run the scenario for every method (norl = causal_pibt, and each "
+        "learned planner with a checkpoint for this map and model) at every agent count; "
+        "print a table, write JSON, a PNG curve and per-method wait heatmaps.",
+    )
+    p.add_argument("scenario", metavar="SCENARIO.toml", help="map, model, steps and seeds")
+    p.add_argument("--methods", nargs="+", help="norl sarl serl sjrl cmaes (default: all found)")
+    p.add_argument(
+        "--agents", type=int, nargs="+", help="agent counts (default: 32 to 320 in steps of 32)"
+    )
+    p.add_argument(
+        "--checkpoints",
+        metavar="DIR",
+        default="models/policies",
+        help="where to look for checkpoints (default: %(default)s)",
+    )
+    p.add_argument(
+        "--checkpoint",
+        action="append",
+        default=[],
+        metavar="METHOD=PATH",
+        help="use this checkpoint for a method (repeatable)",
+    )
+    p.add_argument("--steps", type=int, metavar="T", help="override [run] steps")
+    p.add_argument("--num-seeds", type=int, metavar="N", help="run seeds 0..N-1")
+    p.add_argument("--json", metavar="PATH", help="write the curves as JSON")
+    p.add_argument("--png", metavar="PATH.png", help="draw throughput against agents")
+    p.add_argument("--heatmaps", metavar="DIR", help="wait heatmap per method (scenario agents)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    p.set_defaults(func=cmd_eval)
+
+
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     try:
         from sjrl import bench
@@ -470,6 +506,47 @@ def cmd_train(args: argparse.Namespace) -> int:
         figure = last.get("charts/throughput", last.get("best"))
         print(f"trained {method}: {len(result['log'])} log rows, last throughput {figure}")
         print(f"wrote checkpoint: {out}.pt, {out}.json; log: {out}.csv")
+    return EXIT_OK
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from sjrl import evaluate
+    from sjrl.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario).with_overrides(steps=args.steps, seeds=args.num_seeds)
+    explicit = {}
+    for item in args.checkpoint:
+        method, sep, path = item.partition("=")
+        if not sep or not path:
+            raise UsageError(f"--checkpoint: expected METHOD=PATH, got {item!r}")
+        explicit[method] = Path(path)
+    agents = tuple(args.agents) if args.agents else evaluate.DEFAULT_AGENTS
+    if min(agents) < 1:
+        raise UsageError(f"--agents: counts must be positive, got {min(agents)}")
+    with _input_stage():
+        methods, skipped = evaluate.choose_methods(
+            scenario, tuple(args.methods) if args.methods else None, Path(args.checkpoints),
+            explicit,
+        )  # fmt: skip
+    for path in (args.json, args.png):
+        if path is not None:
+            _check_writable(Path(path))
+    with _input_stage():
+        document = evaluate.run_eval(
+            scenario, methods, agents, Path(args.heatmaps) if args.heatmaps else None,
+            progress=not args.quiet,
+        )  # fmt: skip
+    document["skipped_methods"] = skipped
+    if not args.quiet:
+        print(evaluate.format_table(document))
+        if skipped:
+            print(f"no checkpoint for this map and model: {', '.join(skipped)}")
+        if document["skipped_agents"]:
+            print(f"more agents than free cells, skipped: {document['skipped_agents']}")
+    if args.json:
+        _write_json(Path(args.json), document)
+    if args.png:
+        evaluate.plot(document, args.png)
     return EXIT_OK
 
 

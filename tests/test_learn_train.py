@@ -144,3 +144,29 @@ def test_serl_checkpoint_carries_the_mean_guidance_graph(tmp_path):
     assert finite.min() >= 1.0 and finite.max() <= 10.0
     # Invalid edges (into obstacles) stay infinite, exactly where the map has no edge.
     assert (np.isinf(guidance[:, :4]) == (m.nbr < 0)).all()
+
+
+def test_eval_curve_finds_checkpoints_by_map_and_model(sarl, capsys, tmp_path):
+    scen = write(tmp_path)
+    doc, png, maps = tmp_path / "e.json", tmp_path / "e.png", tmp_path / "heat"
+    folder = sarl["out"].parent
+    code = cli.main(["eval", str(scen), "--checkpoints", str(folder), "--agents", "4", "6",
+                     "--num-seeds", "1", "--json", str(doc), "--png", str(png),
+                     "--heatmaps", str(maps), "--quiet"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    document = json.loads(doc.read_text())
+    assert list(document["curves"]) == ["norl", "sarl"]
+    assert [p["agents"] for p in document["curves"]["sarl"]] == [4, 6]
+    assert "serl" in document["skipped_methods"]
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert sorted(p.name for p in maps.glob("*.png")) == ["t-norl-6.png", "t-sarl-6.png"]
+
+
+def test_eval_errors(sarl, capsys, tmp_path):
+    scen = write(tmp_path)
+    folder = str(sarl["out"].parent)
+    assert cli.main(["eval", str(scen), "--checkpoints", folder, "--methods", "dqn"]) == 2
+    assert cli.main(["eval", str(scen), "--checkpoints", folder, "--methods", "serl"]) == 2
+    assert cli.main(["eval", str(scen), "--checkpoint", "sarl", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("sjrl: error:") == 3 and "no serl checkpoint" in err

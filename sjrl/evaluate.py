@@ -1,0 +1,178 @@
+"""``sjrl eval``: the seed paper's throughput-versus-agents curve for NORL and learned planners.
+
+For every method (``norl`` = causal_pibt, and the learned planners whose checkpoint for
+this map and model is found) and every agent count, the scenario runs over its seeds; the
+result is a table (mean ± std), a JSON document, a PNG of throughput against agents with
+standard deviations, and per method the wait heatmap and mean pairwise distance (MPD) at
+the scenario's own agent count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+from sjrl.grid import load_map
+from sjrl.scenario import LEARNED_PLANNERS, Scenario, ScenarioError
+
+METHODS = ("norl", *LEARNED_PLANNERS)
+DEFAULT_AGENTS = tuple(range(32, 321, 32))  # the paper's 32..320 in steps of 32
+
+
+def find_checkpoints(folder: Path, scenario: Scenario) -> dict[str, Path]:
+    """Checkpoints in ``folder`` trained for the scenario's map (by content) and model."""
+    digest = load_map(scenario.map.spec()).digest()
+    found: dict[str, Path] = {}
+    for meta_path in sorted(Path(folder).glob("*.json")):
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        method = meta.get("method")
+        if (meta.get("map_digest"), meta.get("model")) == (digest, scenario.model) and (
+            method in LEARNED_PLANNERS and method not in found
+        ):
+            found[method] = meta_path.with_suffix("")
+    return found
+
+
+def variant(scenario: Scenario, method: str, agents: int, checkpoint: Path | None) -> Scenario:
+    """The scenario for one method and agent count (grid execution, no output files)."""
+    planner = dataclasses.replace(
+        scenario.planner,
+        name="causal_pibt" if method == "norl" else method,
+        checkpoint=None if method == "norl" else checkpoint,
+    )
+    return dataclasses.replace(
+        scenario,
+        agents=dataclasses.replace(scenario.agents, count=agents),
+        planner=planner,
+        execution=dataclasses.replace(scenario.execution, mode="grid"),
+        output=dataclasses.replace(
+            scenario.output, trace=None, json=None, heatmap=None, poses=None, record=None
+        ),  # fmt: skip
+    )
+
+
+def run_eval(
+    scenario: Scenario,
+    methods: dict[str, Path | None],
+    agent_counts: tuple[int, ...],
+    heatmap_dir: Path | None = None,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Run every method at every agent count; the evaluation document."""
+    from sjrl.metrics import wait_heatmap
+    from sjrl.runner import run_scenario
+
+    free = load_map(scenario.map.spec()).num_vertices
+    counts = tuple(n for n in agent_counts if n <= free)
+    curves: dict[str, list[dict[str, Any]]] = {}
+    for method, checkpoint in methods.items():
+        curves[method] = []
+        for n in counts:
+            summary = run_scenario(variant(scenario, method, n, checkpoint), jobs=1,
+                                   progress=progress)  # fmt: skip
+            point = {
+                "agents": n,
+                "throughput": summary["throughput"],
+                "mpd": summary["mpd"],
+                "wait_fraction": summary["wait_fraction"],
+                "planner_ms_per_step": summary["planner_ms_per_step"],
+            }
+            curves[method].append(point)
+            if heatmap_dir is not None and n == scenario.agents.count:
+                path = wait_heatmap(
+                    load_map(scenario.map.spec()),
+                    summary["first_seed"]["wait_count"],
+                    Path(heatmap_dir) / f"{scenario.name}-{method}-{n}.png",
+                    model=scenario.model,
+                    planner=method,
+                )
+                point["heatmap"] = str(path)
+    return {
+        "scenario": scenario.name,
+        "map": scenario.map.spec(),
+        "model": scenario.model,
+        "steps": scenario.run.steps,
+        "seeds": list(scenario.run.seeds),
+        "checkpoints": {m: None if c is None else str(c) for m, c in methods.items()},
+        "skipped_agents": [n for n in agent_counts if n > free],
+        "curves": curves,
+    }
+
+
+def format_table(document: dict[str, Any]) -> str:
+    methods = list(document["curves"])
+    counts = [p["agents"] for p in document["curves"][methods[0]]] if methods else []
+    rows = [["agents", *methods]]
+    for i, n in enumerate(counts):
+        cells = [str(n)]
+        for m in methods:
+            t = document["curves"][m][i]["throughput"]
+            cells.append(f"{t['mean']:.3f} ± {t['std']:.3f}")
+        rows.append(cells)
+    widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    mpd = ", ".join(
+        f"{m} {document['curves'][m][-1]['mpd']['mean']:.2f}" for m in methods if counts
+    )
+    return "\n".join(lines + [f"MPD at {counts[-1] if counts else '-'} agents: {mpd}"])
+
+
+def plot(document: dict[str, Any], path: str | Path) -> Path:
+    """Throughput against agents, mean ± std over seeds, one line per method (PNG)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.5, 4.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    for method, points in document["curves"].items():
+        x = [p["agents"] for p in points]
+        y = [p["throughput"]["mean"] for p in points]
+        err = [p["throughput"]["std"] for p in points]
+        ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=method.upper())
+    ax.set_xlabel("agents")
+    ax.set_ylabel("throughput (goals per timestep)")
+    ax.set_title(f"{document['scenario']}: {document['model']}, {document['steps']} steps")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    return path
+
+
+def choose_methods(
+    scenario: Scenario,
+    requested: tuple[str, ...] | None,
+    folder: Path,
+    explicit: dict[str, Path],
+) -> tuple[dict[str, Path | None], list[str]]:
+    """(method -> checkpoint or None for norl, methods skipped for want of a checkpoint).
+
+    Without ``requested``, every method that has a checkpoint for this map and model (in
+    ``folder`` or ``explicit``) joins NORL; a requested method without one is an error.
+    """
+    found = {**find_checkpoints(folder, scenario), **explicit}
+    chosen: dict[str, Path | None] = {}
+    skipped = []
+    for method in requested or METHODS:
+        if method not in METHODS:
+            raise ScenarioError(f"--methods: unknown method {method!r} ({', '.join(METHODS)})")
+        if method == "norl":
+            chosen[method] = None
+        elif method in found:
+            chosen[method] = found[method]
+        elif requested:
+            raise ScenarioError(
+                f"--methods: no {method} checkpoint for map {scenario.map.spec()!r} and model "
+                f"{scenario.model} in {folder} (train one with sjrl train, or pass --checkpoint)"
+            )
+        else:
+            skipped.append(method)
+    return chosen, skipped

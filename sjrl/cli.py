@@ -279,7 +279,9 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "losses/*, charts/*) and NAME.state.pt (to resume). See docs/learning.md.",
     )
     p.add_argument("scenario", metavar="SCENARIO.toml", help="the training scenario")
-    p.add_argument("--method", choices=("sarl", "serl", "cmaes"), help="override [train] method")
+    p.add_argument(
+        "--method", choices=("sarl", "serl", "sjrl", "cmaes"), help="override [train] method"
+    )
     p.add_argument("--iterations", type=int, metavar="N", help="override [train] iterations")
     p.add_argument(
         "--out",

@@ -37,7 +37,7 @@ PLANNERS: dict[str, tuple[str, ...]] = {
     "cmaes": ("r2", "robust"),
 }
 LEARNED_PLANNERS = ("sarl", "serl", "sjrl", "cmaes")
-TRAIN_METHODS = ("sarl", "serl", "cmaes")
+TRAIN_METHODS = ("sarl", "serl", "sjrl", "cmaes")
 
 DEFAULT_MODEL = "r2"
 DEFAULT_STEPS = 512

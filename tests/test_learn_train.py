@@ -170,3 +170,14 @@ def test_eval_errors(sarl, capsys, tmp_path):
     assert cli.main(["eval", str(scen), "--checkpoint", "sarl", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.count("sjrl: error:") == 3 and "no serl checkpoint" in err
+
+
+def test_sjrl_checkpoint_carries_policy_and_guidance(tmp_path):
+    scenario = load_scenario(write(tmp_path, "sjrl"))
+    out = tmp_path / "j"
+    result = train(scenario, out, iterations=2, progress=False)
+    assert [row["charts/phase"] for row in result["log"]] == ["warmup", "joint"]
+    assert "guidance/losses/policy" in result["log"][1]
+    m = generate("warehouse:rows=1,cols=2")
+    guidance, policy = load_trained(out, m, "r2")
+    assert isinstance(policy, AgentPolicy) and guidance.shape == (m.num_vertices, 5)

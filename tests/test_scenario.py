@@ -252,7 +252,7 @@ def test_train_table(tmp_path: Path) -> None:
     bad = write(
         tmp_path, '[map]\ngenerator = "warehouse"\n[agents]\ncount = 8\n[train]\nmethod = "dqn"\n'
     )
-    assert error_of(bad).startswith(f"{bad}: [train] method: must be one of sarl, serl, cmaes")
+    assert error_of(bad).startswith(f"{bad}: [train] method: must be one of sarl, serl, sjrl,")
 
 
 def test_unknown_top_level_key(tmp_path: Path) -> None:

@@ -29,10 +29,18 @@ from sjrl.guidance import HeuristicTable, resolve
 from sjrl.kinematics import get_model
 from sjrl.learn import checkpoint as ckpt
 from sjrl.learn.cmaes import evaluate_guidance, optimise_guidance
-from sjrl.learn.networks import AgentNet, CriticNet, as_tensors
+from sjrl.learn.networks import AgentNet, CriticNet, GuidanceNet, as_tensors, valid_edges
 from sjrl.learn.obs import OBS_LAYOUT, neighbours
 from sjrl.learn.policy import AgentPolicy, LearnedCausalPIBT
-from sjrl.learn.ppo import PPOConfig, decision_gae, make_optimizer, ppo_update, shared_rewards
+from sjrl.learn.ppo import (
+    GUIDANCE_PPO,
+    PPOConfig,
+    decision_gae,
+    gaussian_logp_entropy,
+    make_optimizer,
+    ppo_update,
+    shared_rewards,
+)
 from sjrl.scenario import Scenario
 from sjrl.world import World
 
@@ -179,6 +187,8 @@ def train(scenario: Scenario, out: Path, iterations: int | None = None, resume: 
         return _train_cmaes(scenario, map_, out, iterations, progress)
     if spec.method == "serl":
         return _train_serl(scenario, map_, out, iterations, progress)
+    if spec.method == "sjrl":
+        return _train_sjrl(scenario, map_, out, iterations, progress)
     return _train_sarl(scenario, map_, out, iterations, resume, progress)
 
 
@@ -250,6 +260,79 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     return {"method": "sarl", "out": str(out), "log": log_rows}
 
 
+def _train_sjrl(scenario, map_, out, iterations, progress) -> dict[str, Any]:
+    """SJRL: warm up the agent policy on uniform costs (the first third of the
+    iterations), then train both policies on shared simulations: each iteration samples
+    ``popsize`` guidance graphs, runs the agent policy under each (their throughputs are
+    the guidance network's returns), and updates the agent policy on the first rollout."""
+    spec = scenario.train
+    model, agents, steps = scenario.model, scenario.agents.count, spec.rollout_steps
+    rotates = get_model(model).rotates
+    uniform_w = resolve("uniform", map_)
+    uniform_h = HeuristicTable(map_, uniform_w, rotations=rotates)
+    distance = HeuristicTable(map_, None, rotations=rotates, unit_cost=True)
+    policy = AgentPolicy(map_, AgentNet(), CriticNet())
+    config = PPOConfig(lr=spec.lr, rollout_steps=steps)
+    agent_opt = make_optimizer(
+        list(policy.actor.parameters()) + list(policy.critic.parameters()), config
+    )
+    features = torch.from_numpy(guidance_features(map_, model, agents, steps, spec.seed))
+    net = _guidance_net(scenario, map_)
+    guide_opt = make_optimizer(net.parameters(), GUIDANCE_PPO)
+    gen = torch.Generator().manual_seed(spec.seed)
+    warmup = max(1, iterations // 3)
+    bar = _bar(progress, iterations, 0)
+    log_rows: list[dict] = []
+    for it in range(iterations):
+        t0 = time.perf_counter()
+        seed = spec.seed * 100003 + it
+        if it < warmup:
+            rolls = [rollout(map_, model, agents, steps, seed, policy, uniform_h, distance,
+                             uniform_w, gen)]  # fmt: skip
+            guide_metrics: dict[str, float] = {}
+        else:
+            samples = [
+                net.sample(features, map_, gen, return_raw=True) for _ in range(spec.popsize)
+            ]
+            rolls = [
+                rollout(map_, model, agents, steps, seed, policy,
+                        HeuristicTable(map_, w, rotations=rotates), distance, w, gen)
+                for w, _ in samples
+            ]  # fmt: skip
+            returns = torch.tensor([r.throughput for r in rolls], dtype=torch.float32)
+            x = torch.stack([raw for _, raw in samples])
+            guide_metrics = {
+                f"guidance/{k}": v
+                for k, v in guidance_update(net, guide_opt, features, map_, x, returns, gen).items()
+            }
+        agent_metrics = agent_update(policy, agent_opt, rolls[0], config, gen)
+        row = {
+            "iteration": it + 1,
+            "charts/phase": "warmup" if it < warmup else "joint",
+            "charts/throughput": float(np.mean([r.throughput for r in rolls])),
+            "charts/iteration_s": time.perf_counter() - t0,
+            **agent_metrics,
+            **guide_metrics,
+        }
+        log_rows.append(row)
+        _write_csv(Path(out).with_suffix(".csv"), log_rows)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(throughput=f"{row['charts/throughput']:.3f}")
+    if bar is not None:
+        bar.close()
+    meta = _meta(scenario, map_, "sjrl", {
+        "actor_config": policy.actor.config, "ppo": config.to_dict(),
+        "guidance_ppo": GUIDANCE_PPO.to_dict(), "iterations": iterations,
+        "warmup_iterations": warmup, "final": log_rows[-1],
+    })  # fmt: skip
+    ckpt.save(out, ckpt.Checkpoint(
+        meta, policy.actor.state_dict(), policy.critic.state_dict(), net.state_dict(),
+        net.mean_costs(features, map_),
+    ))  # fmt: skip
+    return {"method": "sjrl", "out": str(out), "log": log_rows}
+
+
 def _train_cmaes(scenario, map_, out, iterations, progress) -> dict[str, Any]:
     spec = scenario.train
     evaluate = functools.partial(
@@ -298,26 +381,47 @@ def guidance_features(map_: Map, model: str, agents: int, steps: int, seed: int)
     return features
 
 
+def guidance_update(net, optimizer, features, map_, x, returns, gen) -> dict[str, float]:
+    """One PPO step of the guidance network: samples ``x [E, V, 5]`` (unsquashed) and
+    their returns; advantages are the normalised returns (a one-step bandit)."""
+    valid = torch.from_numpy(valid_edges(map_))
+    with torch.no_grad():
+        logp_old = torch.stack([net.log_prob(features, map_, raw) for raw in x])
+
+    def forward(mb):
+        mean, std = net.distribution(features, map_)
+        n = mb["actions"].shape[0]
+        logp, entropy = gaussian_logp_entropy(
+            mean.expand(n, -1, -1), std.log().expand(n, -1, -1), mb["actions"],
+            valid.expand(n, -1, -1),
+        )  # fmt: skip
+        return logp, entropy, None
+
+    batch = {"actions": x, "logp_old": logp_old, "advantages": returns, "returns": returns}
+    return ppo_update(None, None, optimizer, batch, GUIDANCE_PPO, forward, gen)
+
+
+def _guidance_net(scenario, map_) -> GuidanceNet:
+    net = GuidanceNet(in_channels=3)
+    if scenario.planner.guidance == "expert":
+        net.from_expert(resolve("expert", map_))
+    return net
+
+
 def _train_serl(scenario, map_, out, iterations, progress) -> dict[str, Any]:
     """SERL: the guidance network as a one-step bandit. Each iteration samples ``popsize``
     guidance graphs, scores each by the throughput of causal_pibt (the agents' shared
     reward), and takes a PPO step with the normalised returns as advantages."""
-    from sjrl.learn.networks import GuidanceNet, valid_edges
-    from sjrl.learn.ppo import GUIDANCE_PPO, gaussian_logp_entropy
-
     spec = scenario.train
     model, agents, steps = scenario.model, scenario.agents.count, spec.rollout_steps
     features = torch.from_numpy(guidance_features(map_, model, agents, steps, spec.seed))
-    net = GuidanceNet(in_channels=3)
-    if scenario.planner.guidance == "expert":
-        net.from_expert(resolve("expert", map_))
+    net = _guidance_net(scenario, map_)
     optimizer = make_optimizer(net.parameters(), GUIDANCE_PPO)
     gen = torch.Generator().manual_seed(spec.seed)
     seeds = tuple(range(spec.seed, spec.seed + 2))
     evaluate = functools.partial(
         evaluate_guidance, map_, model, "causal_pibt", agents, steps, seeds
     )
-    valid = torch.from_numpy(valid_edges(map_))
     bar = _bar(progress, iterations, 0)
     log_rows: list[dict] = []
     for it in range(iterations):
@@ -325,20 +429,7 @@ def _train_serl(scenario, map_, out, iterations, progress) -> dict[str, Any]:
         samples = [net.sample(features, map_, gen, return_raw=True) for _ in range(spec.popsize)]
         returns = torch.tensor([evaluate(w) for w, _ in samples], dtype=torch.float32)
         x = torch.stack([raw for _, raw in samples])
-        with torch.no_grad():
-            logp_old = torch.stack([net.log_prob(features, map_, raw) for raw in x])
-
-        def forward(mb):
-            mean, std = net.distribution(features, map_)
-            n = mb["actions"].shape[0]
-            logp, entropy = gaussian_logp_entropy(
-                mean.expand(n, -1, -1), std.log().expand(n, -1, -1), mb["actions"],
-                valid.expand(n, -1, -1),
-            )  # fmt: skip
-            return logp, entropy, None
-
-        batch = {"actions": x, "logp_old": logp_old, "advantages": returns, "returns": returns}
-        metrics = ppo_update(None, None, optimizer, batch, GUIDANCE_PPO, forward, gen)
+        metrics = guidance_update(net, optimizer, features, map_, x, returns, gen)
         row = {
             "iteration": it + 1,
             "charts/throughput": float(returns.mean()),

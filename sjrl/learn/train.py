@@ -1,5 +1,6 @@
-"""``sjrl train``: SARL (agent policy by PPO inside Causal PIBT) and the CMA-ES guidance
-baseline, with CSV logs, resumable checkpoints and seeded determinism.
+"""``sjrl train``: SARL (agent policy by PPO inside Causal PIBT), SERL (guidance network as
+a PPO bandit), SJRL (both, after an agent warm-up) and the CMA-ES guidance baseline, with
+CSV logs, checkpoints (resumable for SARL) and seeded determinism. See docs/learning.md.
 
 SARL, top to bottom (CleanRL style): each iteration runs one rollout of
 ``[train] rollout_steps`` timesteps with a fresh seed; Causal PIBT is part of the

@@ -219,7 +219,7 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     optimizer = make_optimizer(list(policy.actor.parameters()) + list(policy.critic.parameters()),
                                config)  # fmt: skip
     gen = torch.Generator().manual_seed(spec.seed)
-    start_it, log_rows = 0, []
+    start_it, rows = 0, []
     state_path = Path(out).with_suffix(".state.pt")
     if resume and state_path.is_file():
         state = torch.load(state_path, weights_only=False)
@@ -227,8 +227,8 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
         policy.critic.load_state_dict(state["critic"])
         optimizer.load_state_dict(state["optimizer"])
         gen.set_state(state["generator"])
-        start_it, log_rows = state["iteration"], state["log"]
-    bar = _bar(progress, iterations, start_it)
+        start_it, rows = state["iteration"], state["log"]
+    log = TrainLog(out, iterations, progress, rows)
     for it in range(start_it, iterations):
         roll = rollout(map_, model, agents, steps, spec.seed * 100003 + it, policy, heuristic,
                        distance, w, gen)  # fmt: skip
@@ -242,23 +242,18 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
             "charts/update_s": time.perf_counter() - t0,
             **metrics,
         }
-        log_rows.append(row)
-        _write_csv(Path(out).with_suffix(".csv"), log_rows)
+        log.add(row)
         torch.save({"actor": policy.actor.state_dict(), "critic": policy.critic.state_dict(),
                     "optimizer": optimizer.state_dict(), "generator": gen.get_state(),
-                    "iteration": it + 1, "log": log_rows}, state_path)  # fmt: skip
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(throughput=f"{roll.throughput:.3f}")
-    if bar is not None:
-        bar.close()
-    final = log_rows[-1] if log_rows else {}
+                    "iteration": it + 1, "log": log.rows}, state_path)  # fmt: skip
+    log.close()
+    final = log.rows[-1] if log.rows else {}
     meta = _meta(scenario, map_, "sarl", {
         "actor_config": policy.actor.config, "ppo": config.to_dict(),
         "iterations": iterations, "final": final,
     })  # fmt: skip
     ckpt.save(out, ckpt.Checkpoint(meta, policy.actor.state_dict(), policy.critic.state_dict()))
-    return {"method": "sarl", "out": str(out), "log": log_rows}
+    return {"method": "sarl", "out": str(out), "log": log.rows}
 
 
 def _train_sjrl(scenario, map_, out, iterations, progress) -> dict[str, Any]:
@@ -282,8 +277,7 @@ def _train_sjrl(scenario, map_, out, iterations, progress) -> dict[str, Any]:
     guide_opt = make_optimizer(net.parameters(), GUIDANCE_PPO)
     gen = torch.Generator().manual_seed(spec.seed)
     warmup = max(1, iterations // 3)
-    bar = _bar(progress, iterations, 0)
-    log_rows: list[dict] = []
+    log = TrainLog(out, iterations, progress)
     for it in range(iterations):
         t0 = time.perf_counter()
         seed = spec.seed * 100003 + it
@@ -315,50 +309,33 @@ def _train_sjrl(scenario, map_, out, iterations, progress) -> dict[str, Any]:
             **agent_metrics,
             **guide_metrics,
         }
-        log_rows.append(row)
-        _write_csv(Path(out).with_suffix(".csv"), log_rows)
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(throughput=f"{row['charts/throughput']:.3f}")
-    if bar is not None:
-        bar.close()
+        log.add(row)
+    log.close()
     meta = _meta(scenario, map_, "sjrl", {
         "actor_config": policy.actor.config, "ppo": config.to_dict(),
         "guidance_ppo": GUIDANCE_PPO.to_dict(), "iterations": iterations,
-        "warmup_iterations": warmup, "final": log_rows[-1],
+        "warmup_iterations": warmup, "final": log.rows[-1],
     })  # fmt: skip
     ckpt.save(out, ckpt.Checkpoint(
         meta, policy.actor.state_dict(), policy.critic.state_dict(), net.state_dict(),
         net.mean_costs(features, map_),
     ))  # fmt: skip
-    return {"method": "sjrl", "out": str(out), "log": log_rows}
+    return {"method": "sjrl", "out": str(out), "log": log.rows}
 
 
 def _train_cmaes(scenario, map_, out, iterations, progress) -> dict[str, Any]:
     spec = scenario.train
-    evaluate = functools.partial(
-        evaluate_guidance, map_, scenario.model, "causal_pibt", scenario.agents.count,
-        spec.rollout_steps, tuple(range(spec.seed, spec.seed + 2)),
-    )  # fmt: skip
-    bar = _bar(progress, iterations + 1, 0)
-    log_rows: list[dict] = []
-
-    def report(entry):
-        log_rows.append(entry)
-        _write_csv(Path(out).with_suffix(".csv"), log_rows)
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(best=f"{entry['best']:.3f}")
-
+    evaluate = _guidance_score(scenario, map_)
+    log = TrainLog(out, iterations + 1, progress)  # + the start graph's evaluation
     x0 = (
         str(scenario.planner.guidance)
         if scenario.planner.guidance in ("uniform", "expert")
         else "uniform"
     )
     best, history = optimise_guidance(map_, evaluate, iterations, popsize=spec.popsize,
-                                      seed=spec.seed, x0=x0, progress=report)  # fmt: skip
-    if bar is not None:
-        bar.close()
+                                      seed=spec.seed, x0=x0,
+                                      progress=lambda entry: log.add(entry, "best"))  # fmt: skip
+    log.close()
     meta = _meta(scenario, map_, "cmaes", {"iterations": iterations, "final": history[-1]})
     ckpt.save(out, ckpt.Checkpoint(meta, guidance=best))
     return {"method": "cmaes", "out": str(out), "log": history}
@@ -402,6 +379,15 @@ def guidance_update(net, optimizer, features, map_, x, returns, gen) -> dict[str
     return ppo_update(None, None, optimizer, batch, GUIDANCE_PPO, forward, gen)
 
 
+def _guidance_score(scenario, map_):
+    """w -> mean throughput of causal_pibt over two seeds: the reward of a guidance graph
+    for SERL and CMA-ES."""
+    spec = scenario.train
+    seeds = tuple(range(spec.seed, spec.seed + 2))
+    return functools.partial(evaluate_guidance, map_, scenario.model, "causal_pibt",
+                             scenario.agents.count, spec.rollout_steps, seeds)  # fmt: skip
+
+
 def _guidance_net(scenario, map_) -> GuidanceNet:
     net = GuidanceNet(in_channels=3)
     if scenario.planner.guidance == "expert":
@@ -419,12 +405,8 @@ def _train_serl(scenario, map_, out, iterations, progress) -> dict[str, Any]:
     net = _guidance_net(scenario, map_)
     optimizer = make_optimizer(net.parameters(), GUIDANCE_PPO)
     gen = torch.Generator().manual_seed(spec.seed)
-    seeds = tuple(range(spec.seed, spec.seed + 2))
-    evaluate = functools.partial(
-        evaluate_guidance, map_, model, "causal_pibt", agents, steps, seeds
-    )
-    bar = _bar(progress, iterations, 0)
-    log_rows: list[dict] = []
+    evaluate = _guidance_score(scenario, map_)
+    log = TrainLog(out, iterations, progress)
     for it in range(iterations):
         t0 = time.perf_counter()
         samples = [net.sample(features, map_, gen, return_raw=True) for _ in range(spec.popsize)]
@@ -438,26 +420,37 @@ def _train_serl(scenario, map_, out, iterations, progress) -> dict[str, Any]:
             "charts/iteration_s": time.perf_counter() - t0,
             **metrics,
         }
-        log_rows.append(row)
-        _write_csv(Path(out).with_suffix(".csv"), log_rows)
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(throughput=f"{row['charts/throughput']:.3f}")
-    if bar is not None:
-        bar.close()
-    meta = _meta(scenario, map_, "serl", {"iterations": iterations, "final": log_rows[-1],
+        log.add(row)
+    log.close()
+    meta = _meta(scenario, map_, "serl", {"iterations": iterations, "final": log.rows[-1],
                                          "ppo": GUIDANCE_PPO.to_dict()})  # fmt: skip
     guidance = net.mean_costs(features, map_)  # means at inference
     ckpt.save(out, ckpt.Checkpoint(meta, guidance_state=net.state_dict(), guidance=guidance))
-    return {"method": "serl", "out": str(out), "log": log_rows}
+    return {"method": "serl", "out": str(out), "log": log.rows}
 
 
-def _bar(progress: bool, total: int, done: int):
-    if not (progress and sys.stderr.isatty()):
-        return None
-    from tqdm import tqdm
+class TrainLog:
+    """One row per iteration: kept in memory, rewritten to ``out.csv``, shown on a bar."""
 
-    return tqdm(total=total, initial=done, unit="it", file=sys.stderr)
+    def __init__(self, out: Path, total: int, progress: bool, rows: list[dict] | None = None):
+        self.rows = list(rows or [])
+        self.csv = Path(out).with_suffix(".csv")
+        self.bar = None
+        if progress and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=len(self.rows), unit="it", file=sys.stderr)
+
+    def add(self, row: dict, figure: str = "charts/throughput") -> None:
+        self.rows.append(row)
+        _write_csv(self.csv, self.rows)
+        if self.bar is not None:
+            self.bar.update(1)
+            self.bar.set_postfix({figure.split("/")[-1]: f"{row[figure]:.3f}"})
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:

@@ -273,7 +273,8 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "train",
-        help="train a learned planner (sarl: agent policy; serl: guidance network; cmaes: GGO)",
+        help="train a learned planner (sarl: agent policy; serl: guidance network; sjrl: both; "
+        "cmaes: GGO)",
         description="Train on the scenario's map, model and agent count with its [train] "
         "table; writes NAME.pt + NAME.json (checkpoint), NAME.csv (one row per iteration: "
         "losses/*, charts/*) and NAME.state.pt (to resume). See docs/learning.md.",
@@ -289,7 +290,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         help="checkpoint path stem (default: [train] out, else models/policies/SCENARIO-METHOD)",
     )
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="torch device")
-    p.add_argument("--resume", action="store_true", help="continue from NAME.state.pt (sarl)")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from NAME.state.pt if it exists (sarl, serl, sjrl)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
 

@@ -92,7 +92,7 @@ TABLES: dict[str, tuple[str, ...]] = {
     "robot": ("preset", "fidelity", "merge_forward", *ROBOT_NUMBERS),
     "disturbance": ("level", *DISTURBANCE_NUMBERS),
     "output": ("trace", "json", "heatmap", "poses", "record"),
-    "train": ("method", "iterations", "rollout_steps", "lr", "seed", "popsize", "out"),
+    "train": ("method", "iterations", "rollout_steps", "lr", "seed", "popsize", "warmup", "out"),
 }
 # Tables and keys that later issues will add; naming them gets "not supported yet"
 # rather than "unknown", so a user knows the spelling is right.
@@ -428,6 +428,7 @@ class TrainSpec:
     lr: float = 5e-5  # agent policy learning rate (the seed paper's)
     seed: int = 0
     popsize: int = 8  # CMA-ES population (cmaes)
+    warmup: int | None = None  # sjrl: agent warm-up iterations; None: a third of them
     out: Path | None = None  # checkpoint path stem; default models/policies/SCENARIO-METHOD
 
     def __post_init__(self) -> None:
@@ -438,6 +439,13 @@ class TrainSpec:
             raise ScenarioError(
                 f"must be a non-negative integer, got {_show(self.seed)}", table="train", key="seed"
             )
+        if self.warmup is not None and (
+            isinstance(self.warmup, bool) or not isinstance(self.warmup, int) or self.warmup < 0
+        ):
+            raise ScenarioError(
+                f"must be a non-negative integer, got {_show(self.warmup)}",
+                table="train", key="warmup",
+            )  # fmt: skip
         _numbers({"lr": self.lr}, "train")
         if not self.lr > 0:
             raise ScenarioError(f"must be positive, got {_show(self.lr)}", table="train", key="lr")
@@ -648,6 +656,7 @@ class Scenario:
                 "lr": self.train.lr,
                 "seed": self.train.seed,
                 "popsize": self.train.popsize,
+                **({} if self.train.warmup is None else {"warmup": self.train.warmup}),
                 "out": text(self.train.out),
             },
             "output": {k: text(getattr(self.output, k)) for k in TABLES["output"]},
@@ -796,6 +805,7 @@ def _parse(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenar
         lr=t.get("lr", 5e-5),
         seed=t.get("seed", 0),
         popsize=t.get("popsize", 8),
+        warmup=t.get("warmup"),
         out=optional_path("train", "out"),
     )
     return Scenario(

@@ -232,6 +232,26 @@ def test_invalid_rows_are_never_used():
     assert math.isfinite(metrics["losses/policy"])
 
 
+def test_grouped_minibatches_hold_whole_groups():
+    policy, critic, batch, forward = agent_problem()
+    batch["group"] = torch.arange(256) // 16  # 16 "timesteps" of 16 agents
+    seen = []
+
+    def spying_forward(mb):
+        seen.append(mb["index"])
+        return forward(mb)
+
+    config = PPOConfig(lr=1e-3, target_kl=None, epochs=2, num_minibatches=4)
+    optimizer = make_optimizer([*policy.parameters(), *critic.parameters()], config)
+    ppo_update(policy, critic, optimizer, batch, config, spying_forward,
+               generator=torch.Generator().manual_seed(0))
+    assert len(seen) == 2 * 4
+    for index in seen:
+        groups = torch.unique(index // 16)
+        assert groups.numel() == 4 and index.numel() == 4 * 16  # four whole groups
+    assert torch.equal(torch.sort(torch.cat(seen[:4])).values, torch.arange(256))
+
+
 def test_gaussian_bandit_moves_towards_the_better_costs():
     # The guidance network's shape of problem: one Gaussian action over [V, 5] per sample,
     # advantages = (normalised) returns, no critic.

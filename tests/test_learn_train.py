@@ -127,8 +127,12 @@ def test_train_cli_errors(tmp_path, capsys):
     assert cli.main(["train", str(scen), "--device", "cuda", "--quiet"]) == 2
     assert cli.main(["train", str(scen), "--iterations", "0", "--quiet"]) == 2
     assert cli.main(["train", str(tmp_path / "missing.toml")]) == 2
+    cmaes = tmp_path / "c" / "t.toml"
+    cmaes.parent.mkdir()
+    cmaes.write_text(SCENARIO.format(method="cmaes"))
+    assert cli.main(["train", str(cmaes), "--resume", "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert err.count("sjrl: error:") == 3
+    assert err.count("sjrl: error:") == 4 and "a cmaes run starts over" in err
 
 
 def test_serl_checkpoint_carries_the_mean_guidance_graph(tmp_path):
@@ -181,3 +185,45 @@ def test_sjrl_checkpoint_carries_policy_and_guidance(tmp_path):
     m = generate("warehouse:rows=1,cols=2")
     guidance, policy = load_trained(out, m, "r2")
     assert isinstance(policy, AgentPolicy) and guidance.shape == (m.num_vertices, 5)
+
+
+def test_guidance_update_moves_each_vertex_towards_the_better_samples():
+    import torch
+
+    from sjrl.learn.networks import GuidanceNet
+    from sjrl.learn.ppo import GUIDANCE_PPO, make_optimizer
+    from sjrl.learn.train import guidance_update
+
+    map_ = generate("warehouse:rows=1,cols=2")
+    features = torch.zeros(3, map_.height, map_.width)
+    features[0] = torch.from_numpy(map_.blocked.astype(np.float32))
+    net = GuidanceNet(in_channels=3)
+    optimizer = make_optimizer(net.parameters(), GUIDANCE_PPO)
+    gen = torch.Generator().manual_seed(0)
+    x = torch.stack([net.sample(features, map_, gen, return_raw=True)[1] for _ in range(8)])
+    returns = -x[:, :, 4].mean(1)  # cheaper waits everywhere score higher
+    before = net.distribution(features, map_)[0][:, 4].mean().item()
+    metrics = guidance_update(net, optimizer, features, map_, x, returns, gen)
+    after = net.distribution(features, map_)[0][:, 4].mean().item()
+    assert after < before
+    # Per-vertex ratios: the KL is per vertex, small, and within the clip range.
+    assert 0 <= metrics["losses/approx_kl"] < 0.1 and metrics["charts/gradient_steps"] >= 1
+
+
+@pytest.mark.parametrize("method", ["serl", "sjrl"])
+def test_resume_continues_exactly_where_it_stopped(tmp_path, method):
+    scenario = load_scenario(write(tmp_path, method))
+    straight = train(scenario, tmp_path / "straight", iterations=3, progress=False)
+    train(scenario, tmp_path / "split", iterations=2, progress=False)
+    resumed = train(scenario, tmp_path / "split", iterations=3, resume=True, progress=False)
+    assert [row["iteration"] for row in resumed["log"]] == [1, 2, 3]
+    for a, b in zip(resumed["log"], straight["log"], strict=True):
+        assert a["charts/throughput"] == b["charts/throughput"]
+        assert a.get("charts/phase") == b.get("charts/phase")
+        assert a["losses/policy"] == pytest.approx(b["losses/policy"], rel=1e-5, abs=1e-7)
+
+
+def test_resume_refuses_another_methods_state(sarl, tmp_path):
+    scenario = load_scenario(write(tmp_path, "serl"))
+    with pytest.raises(ValueError, match="state of a sarl run, not serl"):
+        train(scenario, sarl["out"], iterations=3, resume=True, progress=False)

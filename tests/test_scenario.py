@@ -253,6 +253,17 @@ def test_train_table(tmp_path: Path) -> None:
         tmp_path, '[map]\ngenerator = "warehouse"\n[agents]\ncount = 8\n[train]\nmethod = "dqn"\n'
     )
     assert error_of(bad).startswith(f"{bad}: [train] method: must be one of sarl, serl, sjrl,")
+    assert t.warmup is None
+    warm = write(
+        tmp_path, '[map]\ngenerator = "warehouse"\n[agents]\ncount = 8\n[train]\nwarmup = 0\n'
+    )
+    assert load_scenario(warm).train.warmup == 0
+    negative = write(
+        tmp_path, '[map]\ngenerator = "warehouse"\n[agents]\ncount = 8\n[train]\nwarmup = -1\n'
+    )
+    assert error_of(negative) == (
+        f"{negative}: [train] warmup: must be a non-negative integer, got -1"
+    )
 
 
 def test_unknown_top_level_key(tmp_path: Path) -> None:

@@ -106,9 +106,9 @@ AGENT_PPO = PPOConfig()
 GUIDANCE_PPO = replace(
     AGENT_PPO, lr=5e-4, clip=0.1, value_coef=0.0, entropy_coef=0.0, num_minibatches=1
 )
-"""The guidance network's settings: a single-step bandit without a critic (advantages are
-the normalised returns). No entropy bonus: the Gaussian's entropy is a sum over every
-edge of the map and would dwarf the normalised advantages."""
+"""The guidance network's settings: a single-step game of the vertices without a critic
+(advantages are the normalised shared returns) and without an entropy bonus (the sampled
+costs' spread is the network's own to learn)."""
 
 
 def make_optimizer(params: Iterable[nn.Parameter], config: PPOConfig) -> torch.optim.Adam:
@@ -349,7 +349,9 @@ def ppo_update(
     ``advantages``, ``returns`` (needed when forward gives values), optionally ``masks``
     (``[B, A]`` bool, allowed choices), ``valid`` (``[B]`` bool: rows that are samples,
     e.g. decision points of a flattened ``[T * N]`` buffer; default all), ``values``
-    (rollout values, for ``losses/explained_variance``) and any observation tensors.
+    (rollout values, for ``losses/explained_variance``), ``group`` (``[B]`` int:
+    minibatches are then unions of whole groups, e.g. timesteps whose forward pass needs
+    all their agents) and any observation tensors.
     Every tensor with B rows is cut to the minibatch; anything else is passed unchanged.
 
     ``forward(mb)`` gets that minibatch dict, with ``mb["index"]`` the LongTensor of its
@@ -386,15 +388,13 @@ def ppo_update(
         picked = advantages[rows]
         advantages[rows] = (picked - picked.mean()) / (picked.std() + 1e-8)
     params = _parameters(policy, value_fn, optimizer)
-    per_minibatch = math.ceil(n / config.num_minibatches)
+    groups = batch["group"].reshape(size)[rows] if "group" in batch else None
 
     sums = dict.fromkeys(("policy", "value", "entropy", "clipfrac"), 0.0)
     evaluated, steps, epochs_run, stopped, approx_kl = 0, 0, 0, False, 0.0
     for _epoch in range(config.epochs):
-        order = rows[torch.randperm(n, generator=generator).to(device)]
         stepped = False
-        for start in range(0, n, per_minibatch):
-            index = order[start : start + per_minibatch]
+        for index in _minibatches(rows, groups, config.num_minibatches, generator):
             mb = {
                 key: value[index]
                 if isinstance(value, torch.Tensor) and value.ndim and value.shape[0] == size
@@ -435,6 +435,19 @@ def ppo_update(
             batch["values"].reshape(size)[rows], batch["returns"].reshape(size)[rows]
         )
     return metrics
+
+
+def _minibatches(
+    rows: torch.Tensor, groups: torch.Tensor | None, count: int, generator
+) -> list[torch.Tensor]:
+    """One epoch's minibatches of ``rows``: shuffled rows cut ``count`` ways, or, given
+    each row's group, shuffled whole groups cut ``count`` ways."""
+    if groups is None:
+        order = rows[torch.randperm(rows.numel(), generator=generator).to(rows.device)]
+        return list(order.split(math.ceil(rows.numel() / count)))
+    ids = torch.unique(groups)
+    ids = ids[torch.randperm(ids.numel(), generator=generator).to(ids.device)]
+    return [rows[torch.isin(groups, chunk)] for chunk in ids.tensor_split(min(count, ids.numel()))]
 
 
 def explained_variance(predicted: torch.Tensor, target: torch.Tensor) -> float:

@@ -1,6 +1,6 @@
 """``sjrl train``: SARL (agent policy by PPO inside Causal PIBT), SERL (guidance network as
 a PPO bandit), SJRL (both, after an agent warm-up) and the CMA-ES guidance baseline, with
-CSV logs, checkpoints (resumable for SARL) and seeded determinism. See docs/learning.md.
+CSV logs, resumable checkpoints and seeded determinism. See docs/learning.md.
 
 SARL, top to bottom (CleanRL style): each iteration runs one rollout of
 ``[train] rollout_steps`` timesteps with a fresh seed; Causal PIBT is part of the
@@ -157,6 +157,7 @@ def agent_update(policy: AgentPolicy, optimizer, roll: Rollout, config: PPOConfi
         "values": flat(roll.values),
         "masks": flat(roll.mask),
         "valid": flat(roll.decision),
+        "group": torch.arange(steps).repeat_interleave(n),  # minibatches of whole timesteps
     }
 
     def forward(mb):
@@ -185,11 +186,13 @@ def train(scenario: Scenario, out: Path, iterations: int | None = None, resume: 
     torch.manual_seed(spec.seed)
     torch.set_num_threads(1)  # rollouts are small; one thread is the fair, repeatable choice
     if spec.method == "cmaes":
+        if resume:
+            raise ValueError("--resume is for sarl, serl and sjrl; a cmaes run starts over")
         return _train_cmaes(scenario, map_, out, iterations, progress)
     if spec.method == "serl":
-        return _train_serl(scenario, map_, out, iterations, progress)
+        return _train_serl(scenario, map_, out, iterations, resume, progress)
     if spec.method == "sjrl":
-        return _train_sjrl(scenario, map_, out, iterations, progress)
+        return _train_sjrl(scenario, map_, out, iterations, resume, progress)
     return _train_sarl(scenario, map_, out, iterations, resume, progress)
 
 
@@ -219,15 +222,9 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     optimizer = make_optimizer(list(policy.actor.parameters()) + list(policy.critic.parameters()),
                                config)  # fmt: skip
     gen = torch.Generator().manual_seed(spec.seed)
-    start_it, rows = 0, []
-    state_path = Path(out).with_suffix(".state.pt")
-    if resume and state_path.is_file():
-        state = torch.load(state_path, weights_only=False)
-        policy.actor.load_state_dict(state["actor"])
-        policy.critic.load_state_dict(state["critic"])
-        optimizer.load_state_dict(state["optimizer"])
-        gen.set_state(state["generator"])
-        start_it, rows = state["iteration"], state["log"]
+    state = TrainState(out, "sarl", gen, actor=policy.actor, critic=policy.critic,
+                       optimizer=optimizer)  # fmt: skip
+    start_it, rows = state.restore() if resume else (0, [])
     log = TrainLog(out, iterations, progress, rows)
     for it in range(start_it, iterations):
         roll = rollout(map_, model, agents, steps, spec.seed * 100003 + it, policy, heuristic,
@@ -243,9 +240,7 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
             **metrics,
         }
         log.add(row)
-        torch.save({"actor": policy.actor.state_dict(), "critic": policy.critic.state_dict(),
-                    "optimizer": optimizer.state_dict(), "generator": gen.get_state(),
-                    "iteration": it + 1, "log": log.rows}, state_path)  # fmt: skip
+        state.save(it + 1, log.rows)
     log.close()
     final = log.rows[-1] if log.rows else {}
     meta = _meta(scenario, map_, "sarl", {
@@ -256,11 +251,12 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     return {"method": "sarl", "out": str(out), "log": log.rows}
 
 
-def _train_sjrl(scenario, map_, out, iterations, progress) -> dict[str, Any]:
-    """SJRL: warm up the agent policy on uniform costs (the first third of the
-    iterations), then train both policies on shared simulations: each iteration samples
-    ``popsize`` guidance graphs, runs the agent policy under each (their throughputs are
-    the guidance network's returns), and updates the agent policy on the first rollout."""
+def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, Any]:
+    """SJRL: warm up the agent policy on uniform costs (``[train] warmup`` iterations, by
+    default a third of ``[train] iterations``), then train both policies on shared
+    simulations: each iteration samples ``popsize`` guidance graphs, runs the agent policy
+    under each (their throughputs are the guidance network's returns), and updates the
+    agent policy on the first rollout."""
     spec = scenario.train
     model, agents, steps = scenario.model, scenario.agents.count, spec.rollout_steps
     rotates = get_model(model).rotates
@@ -276,9 +272,13 @@ def _train_sjrl(scenario, map_, out, iterations, progress) -> dict[str, Any]:
     net = _guidance_net(scenario, map_)
     guide_opt = make_optimizer(net.parameters(), GUIDANCE_PPO)
     gen = torch.Generator().manual_seed(spec.seed)
-    warmup = max(1, iterations // 3)
-    log = TrainLog(out, iterations, progress)
-    for it in range(iterations):
+    # The default hangs on the scenario, not on --iterations, so that resuming is stable.
+    warmup = max(1, spec.iterations // 3) if spec.warmup is None else spec.warmup
+    state = TrainState(out, "sjrl", gen, actor=policy.actor, critic=policy.critic,
+                       agent_optimizer=agent_opt, guidance=net, guidance_optimizer=guide_opt)
+    start_it, rows = state.restore() if resume else (0, [])
+    log = TrainLog(out, iterations, progress, rows)
+    for it in range(start_it, iterations):
         t0 = time.perf_counter()
         seed = spec.seed * 100003 + it
         if it < warmup:
@@ -310,6 +310,7 @@ def _train_sjrl(scenario, map_, out, iterations, progress) -> dict[str, Any]:
             **guide_metrics,
         }
         log.add(row)
+        state.save(it + 1, log.rows)
     log.close()
     meta = _meta(scenario, map_, "sjrl", {
         "actor_config": policy.actor.config, "ppo": config.to_dict(),
@@ -360,22 +361,33 @@ def guidance_features(map_: Map, model: str, agents: int, steps: int, seed: int)
 
 
 def guidance_update(net, optimizer, features, map_, x, returns, gen) -> dict[str, float]:
-    """One PPO step of the guidance network: samples ``x [E, V, 5]`` (unsquashed) and
-    their returns; advantages are the normalised returns (a one-step bandit)."""
+    """One PPO update of the guidance network from samples ``x [E, V, 5]`` (unsquashed)
+    and their returns ``[E]``. Every vertex is an agent of a one-step game with a shared
+    reward (MAPPO style): its own ratio over its 5 edge costs is clipped, and its advantage
+    is the sample's normalised return. A joint ratio over all ``5 V`` costs would move far
+    outside the clip range with the smallest step."""
+    samples, vertices = x.shape[:2]
     valid = torch.from_numpy(valid_edges(map_))
+
+    def per_vertex(rows, actions):
+        mean, std = net.distribution(features, map_)
+        v = rows % vertices
+        return gaussian_logp_entropy(mean[v], std[v].log(), actions, valid[v])
+
+    rows = torch.arange(samples * vertices)
+    actions = x.reshape(samples * vertices, 5)
     with torch.no_grad():
-        logp_old = torch.stack([net.log_prob(features, map_, raw) for raw in x])
+        logp_old, _ = per_vertex(rows, actions)
+    batch = {
+        "actions": actions,
+        "logp_old": logp_old,
+        "advantages": returns.float().repeat_interleave(vertices),
+        "returns": returns.float().repeat_interleave(vertices),
+    }
 
     def forward(mb):
-        mean, std = net.distribution(features, map_)
-        n = mb["actions"].shape[0]
-        logp, entropy = gaussian_logp_entropy(
-            mean.expand(n, -1, -1), std.log().expand(n, -1, -1), mb["actions"],
-            valid.expand(n, -1, -1),
-        )  # fmt: skip
-        return logp, entropy, None
+        return (*per_vertex(mb["index"], mb["actions"]), None)
 
-    batch = {"actions": x, "logp_old": logp_old, "advantages": returns, "returns": returns}
     return ppo_update(None, None, optimizer, batch, GUIDANCE_PPO, forward, gen)
 
 
@@ -395,7 +407,7 @@ def _guidance_net(scenario, map_) -> GuidanceNet:
     return net
 
 
-def _train_serl(scenario, map_, out, iterations, progress) -> dict[str, Any]:
+def _train_serl(scenario, map_, out, iterations, resume, progress) -> dict[str, Any]:
     """SERL: the guidance network as a one-step bandit. Each iteration samples ``popsize``
     guidance graphs, scores each by the throughput of causal_pibt (the agents' shared
     reward), and takes a PPO step with the normalised returns as advantages."""
@@ -406,8 +418,10 @@ def _train_serl(scenario, map_, out, iterations, progress) -> dict[str, Any]:
     optimizer = make_optimizer(net.parameters(), GUIDANCE_PPO)
     gen = torch.Generator().manual_seed(spec.seed)
     evaluate = _guidance_score(scenario, map_)
-    log = TrainLog(out, iterations, progress)
-    for it in range(iterations):
+    state = TrainState(out, "serl", gen, guidance=net, optimizer=optimizer)
+    start_it, rows = state.restore() if resume else (0, [])
+    log = TrainLog(out, iterations, progress, rows)
+    for it in range(start_it, iterations):
         t0 = time.perf_counter()
         samples = [net.sample(features, map_, gen, return_raw=True) for _ in range(spec.popsize)]
         returns = torch.tensor([evaluate(w) for w, _ in samples], dtype=torch.float32)
@@ -421,12 +435,42 @@ def _train_serl(scenario, map_, out, iterations, progress) -> dict[str, Any]:
             **metrics,
         }
         log.add(row)
+        state.save(it + 1, log.rows)
     log.close()
     meta = _meta(scenario, map_, "serl", {"iterations": iterations, "final": log.rows[-1],
                                          "ppo": GUIDANCE_PPO.to_dict()})  # fmt: skip
     guidance = net.mean_costs(features, map_)  # means at inference
     ckpt.save(out, ckpt.Checkpoint(meta, guidance_state=net.state_dict(), guidance=guidance))
     return {"method": "serl", "out": str(out), "log": log.rows}
+
+
+class TrainState:
+    """``out.state.pt``, rewritten after every iteration: the run's modules and optimisers
+    (``parts``), its generator, the iteration reached and the log. ``--resume`` restores
+    it, so a resumed run continues exactly as an uninterrupted one would."""
+
+    def __init__(self, out: Path, method: str, gen: torch.Generator, **parts: Any):
+        self.path = Path(out).with_suffix(".state.pt")
+        self.method, self.gen, self.parts = method, gen, parts
+
+    def restore(self) -> tuple[int, list[dict]]:
+        """(iterations done, log rows) from the state file; (0, []) when there is none."""
+        if not self.path.is_file():
+            return 0, []
+        state = torch.load(self.path, weights_only=False)
+        if state.get("method") != self.method:
+            raise ValueError(
+                f"{self.path} is the state of a {state.get('method')} run, not {self.method}"
+            )
+        for name, part in self.parts.items():
+            part.load_state_dict(state[name])
+        self.gen.set_state(state["generator"])
+        return state["iteration"], state["log"]
+
+    def save(self, iteration: int, rows: list[dict]) -> None:
+        state = {name: part.state_dict() for name, part in self.parts.items()}
+        torch.save({**state, "method": self.method, "generator": self.gen.get_state(),
+                    "iteration": iteration, "log": rows}, self.path)  # fmt: skip
 
 
 class TrainLog:

@@ -38,6 +38,10 @@ PLANNERS: dict[str, tuple[str, ...]] = {
 }
 LEARNED_PLANNERS = ("sarl", "serl", "sjrl", "cmaes")
 TRAIN_METHODS = ("sarl", "serl", "sjrl", "cmaes")
+# The planners an agent policy is trained within ([train] shield; the ablation's naive
+# shields run such a policy with `[planner] name = "nvcs" | "nacs"` and a checkpoint).
+SHIELDS = ("causal_pibt", "nvcs", "nacs")
+CHECKPOINT_PLANNERS = (*LEARNED_PLANNERS, "nvcs", "nacs")
 
 DEFAULT_MODEL = "r2"
 DEFAULT_STEPS = 512
@@ -92,7 +96,10 @@ TABLES: dict[str, tuple[str, ...]] = {
     "robot": ("preset", "fidelity", "merge_forward", *ROBOT_NUMBERS),
     "disturbance": ("level", *DISTURBANCE_NUMBERS),
     "output": ("trace", "json", "heatmap", "poses", "record"),
-    "train": ("method", "iterations", "rollout_steps", "lr", "seed", "popsize", "warmup", "out"),
+    "train": (
+        "method", "iterations", "rollout_steps", "lr", "seed", "popsize", "warmup", "shield",
+        "out",
+    ),  # fmt: skip
 }
 # Tables and keys that later issues will add; naming them gets "not supported yet"
 # rather than "unknown", so a user knows the spelling is right.
@@ -321,6 +328,13 @@ class PlannerSpec:
                 key="guidance",
             )
         if self.checkpoint is not None:
+            if self.name not in CHECKPOINT_PLANNERS:
+                raise ScenarioError(
+                    f"planner {self.name} takes no checkpoint (only "
+                    f"{', '.join(CHECKPOINT_PLANNERS)} do)",
+                    table="planner",
+                    key="checkpoint",
+                )
             # NAME, NAME.pt or NAME.json all name the checkpoint pair NAME.pt + NAME.json.
             if not self.checkpoint.with_suffix(".json").is_file():
                 _existing_file(self.checkpoint, "planner", "checkpoint", "checkpoint")
@@ -429,10 +443,18 @@ class TrainSpec:
     seed: int = 0
     popsize: int = 8  # CMA-ES population (cmaes)
     warmup: int | None = None  # sjrl: agent warm-up iterations; None: a third of them
+    shield: str = "causal_pibt"  # sarl: the planner the agent policy acts within
     out: Path | None = None  # checkpoint path stem; default models/policies/SCENARIO-METHOD
 
     def __post_init__(self) -> None:
         _choice(self.method, TRAIN_METHODS, "train", "method")
+        _choice(self.shield, SHIELDS, "train", "shield")
+        if self.shield != "causal_pibt" and self.method != "sarl":
+            raise ScenarioError(
+                f"only sarl trains within another shield than causal_pibt, not {self.method}",
+                table="train",
+                key="shield",
+            )
         for key in ("iterations", "rollout_steps", "popsize"):
             _positive_int(getattr(self, key), "train", key)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -590,7 +612,12 @@ class Scenario:
         guidance: str | Path = self.planner.guidance
         if flags["guidance"] is not None:
             guidance = _guidance_value(flags["guidance"], Path("."))
-        new_planner = dataclasses.replace(self.planner, name=planner_name, guidance=guidance)
+        # A checkpoint belongs to the planner that named it: `--planner causal_pibt` on a
+        # learned scenario is NORL, not the learned planner's guidance graph.
+        checkpoint = self.planner.checkpoint if planner_name == self.planner.name else None
+        new_planner = dataclasses.replace(
+            self.planner, name=planner_name, guidance=guidance, checkpoint=checkpoint
+        )
         run_changes = {k: flags[k] for k in ("steps", "seeds", "jobs") if flags[k] is not None}
         new_run = dataclasses.replace(self.run, **run_changes)
         out_changes = {
@@ -657,6 +684,7 @@ class Scenario:
                 "seed": self.train.seed,
                 "popsize": self.train.popsize,
                 **({} if self.train.warmup is None else {"warmup": self.train.warmup}),
+                "shield": self.train.shield,
                 "out": text(self.train.out),
             },
             "output": {k: text(getattr(self.output, k)) for k in TABLES["output"]},
@@ -806,6 +834,7 @@ def _parse(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenar
         seed=t.get("seed", 0),
         popsize=t.get("popsize", 8),
         warmup=t.get("warmup"),
+        shield=_string(t.get("shield", "causal_pibt"), "train", "shield"),
         out=optional_path("train", "out"),
     )
     return Scenario(

@@ -227,3 +227,45 @@ def test_resume_refuses_another_methods_state(sarl, tmp_path):
     scenario = load_scenario(write(tmp_path, "serl"))
     with pytest.raises(ValueError, match="state of a sarl run, not serl"):
         train(scenario, sarl["out"], iterations=3, resume=True, progress=False)
+
+
+def test_untrained_action_policy_proposes_the_heuristic_action():
+    from sjrl.learn.policy import ActionPolicy, LearnedNACS
+    from sjrl.planners.shields import action_keys
+
+    m = Map.from_text("......\n.@@.@.\n......\n.@..@.\n......")
+    world = World(m, "r2", 8, seed=3)
+    w = uniform(m)
+    heuristic = HeuristicTable(m, w, rotations=True)
+    policy = ActionPolicy(m)
+    planner = LearnedNACS(world, heuristic, w, 3, policy)
+    for _ in range(10):
+        keys = np.sort(action_keys(world, heuristic, w), axis=1)
+        clear = keys[:, 1] - keys[:, 0] > 1.0  # a unique best action, by a whole edge
+        greedy = policy.greedy(world, planner)
+        best = np.argmin(action_keys(world, heuristic, w), axis=1)
+        assert np.array_equal(greedy[clear], best[clear])
+        world.step(planner.plan(world))  # raises IllegalMove on an illegal joint move
+
+
+@pytest.mark.parametrize("shield", ["nvcs", "nacs"])
+def test_sarl_within_a_naive_shield_runs_in_that_shield_only(tmp_path, capsys, shield):
+    path = tmp_path / "t.toml"
+    path.write_text(SCENARIO.format(method="sarl") + f'shield = "{shield}"\n')
+    out = tmp_path / "n"
+    train(load_scenario(path), out, progress=False)
+    assert json.loads(out.with_suffix(".json").read_text())["shield"] == shield
+    _, policy = load_trained(out, generate("warehouse:rows=1,cols=2"), "r2")
+    assert policy.proposes == ("actions" if shield == "nacs" else "vertices")
+    scen = tmp_path / "e.toml"
+    for planner in (shield, "sarl"):
+        scen.write_text(
+            SCENARIO.format(method="sarl") + f'[planner]\nname = "{planner}"\ncheckpoint = "{out}"\n'
+        )
+        code = cli.main(["run", str(scen), "--quiet", "--json", str(tmp_path / "e.json")])
+        if planner == shield or shield == "nvcs":  # a vertex policy runs in either
+            assert code == 0
+            assert json.loads((tmp_path / "e.json").read_text())["planner"] == planner
+        else:
+            assert code == 2
+            assert "policy proposes actions, planner sarl takes vertices" in capsys.readouterr().err

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from sjrl.scenario import (
+    CHECKPOINT_PLANNERS,
     MODELS,
     PLANNERS,
     AgentsSpec,
@@ -171,9 +172,31 @@ def test_every_planner_with_every_allowed_model(tmp_path: Path) -> None:
     for planner, models in PLANNERS.items():
         assert set(models) <= set(MODELS)
         for model in models:
-            spec = {"name": planner, "checkpoint": str(tmp_path / "p")}
+            spec = {"name": planner}
+            if planner in CHECKPOINT_PLANNERS:
+                spec["checkpoint"] = str(tmp_path / "p")
             data = minimal(model={"name": model}, planner=spec)
             assert parse_scenario(data, None, Path(".")).planner.name == planner
+    data = minimal(planner={"name": "causal_pibt", "checkpoint": str(tmp_path / "p")})
+    with pytest.raises(ScenarioError, match="planner causal_pibt takes no checkpoint"):
+        parse_scenario(data, None, Path("."))
+
+
+def test_planner_flag_drops_the_learned_planners_checkpoint(tmp_path: Path) -> None:
+    (tmp_path / "p.json").write_text("{}")
+    data = minimal(planner={"name": "serl", "checkpoint": str(tmp_path / "p")})
+    scenario = parse_scenario(data, None, Path("."))
+    assert scenario.with_overrides(steps=5).planner.checkpoint == tmp_path / "p"
+    assert scenario.with_overrides(planner="causal_pibt").planner.checkpoint is None
+
+
+def test_train_shield(tmp_path: Path) -> None:
+    data = minimal(train={"method": "sarl", "shield": "nacs"})
+    assert parse_scenario(data, None, Path(".")).train.shield == "nacs"
+    with pytest.raises(ScenarioError, match="only sarl trains within another shield"):
+        parse_scenario(minimal(train={"method": "serl", "shield": "nvcs"}), None, Path("."))
+    with pytest.raises(ScenarioError, match="must be one of causal_pibt, nvcs, nacs"):
+        parse_scenario(minimal(train={"shield": "pibt"}), None, Path("."))
 
 
 def test_generator_with_parameters() -> None:
@@ -514,7 +537,7 @@ def test_overrides(project: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     assert t.run == RunSpec(steps=10, seeds=(0, 1, 2), jobs=4)
     assert t.map == MapSpec(file=Path("maps/tiny.map"))
     assert (t.model, t.planner.name, t.planner.guidance) == ("r2", "causal_pibt", "expert")
-    assert t.planner.checkpoint == s.planner.checkpoint
+    assert t.planner.checkpoint is None  # it belonged to the nvcs planner
     assert t.output == OutputSpec(trace=Path("t.json"), json=None, heatmap=Path("h.png"))
     assert (t.path, t.name) == (s.path, s.name)
     assert s.run.steps == 100  # the original is untouched

@@ -1,8 +1,10 @@
-"""The agent policy inside Causal PIBT: observations -> AgentNet -> proposed next vertices.
+"""Agent policies inside a planner: observations -> network -> proposals.
 
 Causal PIBT asks the policy for every agent's preferred candidate (E, S, W, N neighbour or
 stay) and tries it first, then the heuristic order; only FREE agents choose, so only their
-proposals matter (DESIGN.md section 5 and 8).
+proposals matter (DESIGN.md section 5 and 8). The ablation's naive shields take the
+proposals as they are: NVCS a next vertex per agent (the same policy), NACS a primitive
+action per agent (:class:`ActionPolicy`, ActionNet's head over FW, CR, CCR, W).
 """
 
 from __future__ import annotations
@@ -11,39 +13,53 @@ import numpy as np
 import torch
 
 from sjrl.grid import Map
-from sjrl.learn.networks import AgentNet, CriticNet, as_tensors
-from sjrl.learn.obs import AgentInputs, ObservationBuilder
+from sjrl.learn.networks import ActionNet, AgentNet, CriticNet, as_tensors
+from sjrl.learn.obs import UNIFORM_COST, AgentInputs, ObservationBuilder, action_mask
+from sjrl.planners.base import Planner
 from sjrl.planners.causal_pibt import CausalPIBT
+from sjrl.planners.shields import NACS, NVCS, action_keys
 from sjrl.world import World
 
 # The policy is a residual on the heuristic: its logits are the network's plus
-# -PRIOR_PER_EDGE for every edge cost (of 5.5) a candidate adds on the way to the goal
-# (candidate features are such costs / (5.5 * view)). An untrained policy thus proposes
-# what the heuristic order would, mostly, and learning starts from NORL instead of from a
-# random walk that Causal PIBT would have to repair.
+# -PRIOR_PER_EDGE for every edge cost (of 5.5) a choice adds on the way to the goal. An
+# untrained policy thus proposes what the heuristic order would, mostly, and learning
+# starts from NORL instead of from a random walk that the planner would have to repair.
 PRIOR_PER_EDGE = 3.0
 
 
 class AgentPolicy:
-    """AgentNet (actor) and CriticNet with the observation builder of one map."""
+    """AgentNet (actor) and CriticNet with the observation builder of one map; choices are
+    the 5 candidates E, S, W, N, stay."""
+
+    network = AgentNet
+    proposes = "vertices"  # for Causal PIBT and NVCS
 
     def __init__(self, map_: Map, actor: AgentNet | None = None, critic: CriticNet | None = None):
         self.builder = ObservationBuilder(map_)
-        self.actor = actor if actor is not None else AgentNet()
+        self.actor = actor if actor is not None else self.network()
         self.critic = critic if critic is not None else CriticNet()
 
-    def inputs(self, world: World, planner: CausalPIBT) -> AgentInputs:
+    def inputs(self, world: World, planner: Planner) -> AgentInputs:
         """The network inputs of every agent for the planner's current state."""
         table, row = planner.heuristic.rows(world.goal)
-        busy = planner.subgoal != world.pos
+        busy = ~planner.free(world)
         return self.builder.agent_inputs(
             world, table, row, busy, planner.priority, planner.guidance
         )
 
-    def logits(self, obs, cand, nbr_index, nbr_valid, mask):
-        """Actor logits plus the heuristic prior (masked candidates stay -inf)."""
-        prior = -PRIOR_PER_EDGE * self.builder.view * cand
+    def prior(self, world: World, planner: Planner, inputs: AgentInputs) -> np.ndarray:
+        """``float32 [N, choices]``: the heuristic prior added to the network's logits
+        (candidate features are costs-to-go / (5.5 * view))."""
+        return -PRIOR_PER_EDGE * self.builder.view * inputs.cand
+
+    def logits(self, obs, cand, nbr_index, nbr_valid, mask, prior):
+        """Actor logits plus the heuristic prior (masked choices stay -inf)."""
         return self.actor(obs, cand, nbr_index, nbr_valid, mask) + prior
+
+    def observe(self, world: World, planner: Planner) -> tuple[AgentInputs, np.ndarray]:
+        """Inputs and prior of every agent, the pair :meth:`logits` needs."""
+        inputs = self.inputs(world, planner)
+        return inputs, self.prior(world, planner, inputs).astype(np.float32)
 
     @staticmethod
     def proposals(world: World, choice: np.ndarray) -> np.ndarray:
@@ -52,15 +68,40 @@ class AgentPolicy:
         return np.where(choice == 4, world.pos, nb)
 
     @torch.no_grad()
-    def greedy(self, world: World, planner: CausalPIBT) -> np.ndarray:
-        """Inference: every agent's most likely candidate, as proposed vertices."""
-        logits = self.logits(*as_tensors(self.inputs(world, planner)))
+    def greedy(self, world: World, planner: Planner) -> np.ndarray:
+        """Inference: every agent's most likely choice, as the planner's proposals."""
+        inputs, prior = self.observe(world, planner)
+        logits = self.logits(*as_tensors(inputs), torch.from_numpy(prior))
         return self.proposals(world, logits.argmax(dim=1).numpy())
 
 
-class LearnedCausalPIBT(CausalPIBT):
-    """Causal PIBT guided by a trained agent policy (sarl, sjrl) and/or a trained guidance
-    graph (serl, sjrl, cmaes: the graph arrives as ``guidance``)."""
+class ActionPolicy(AgentPolicy):
+    """The NACS ablation's policy: ActionNet's logits over FW, CR, CCR, W (rotating models
+    only), with the heuristic prior of each action's cost plus the next state's
+    heuristic. The candidate features still feed the skip connections."""
+
+    network = ActionNet
+    proposes = "actions"  # for NACS
+
+    def inputs(self, world: World, planner: Planner) -> AgentInputs:
+        if not world.model.rotates:
+            raise ValueError(f"an action policy needs a rotating model, not {world.model.name}")
+        return super().inputs(world, planner)._replace(mask=action_mask(world))
+
+    def prior(self, world: World, planner: Planner, inputs: AgentInputs) -> np.ndarray:
+        keys = action_keys(world, planner.heuristic, planner.guidance)
+        best = keys.min(axis=1, keepdims=True)
+        extra = np.where(np.isfinite(keys), keys - best, 0.0)  # masked anyway
+        return -PRIOR_PER_EDGE * extra / UNIFORM_COST
+
+    @staticmethod
+    def proposals(world: World, choice: np.ndarray) -> np.ndarray:
+        """The choices are the action codes FW, CR, CCR, W themselves."""
+        return np.asarray(choice, dtype=np.int64)
+
+
+class _Learned:
+    """A planner whose proposals come from an agent policy when the caller gives none."""
 
     def __init__(self, world, heuristic, guidance, seed=0, policy: AgentPolicy | None = None):
         super().__init__(world, heuristic, guidance, seed)
@@ -70,3 +111,35 @@ class LearnedCausalPIBT(CausalPIBT):
         if proposals is None and self.policy is not None:
             proposals = self.policy.greedy(world, self)
         return super().plan(world, proposals)
+
+
+class LearnedCausalPIBT(_Learned, CausalPIBT):
+    """Causal PIBT guided by a trained agent policy (sarl, sjrl) and/or a trained guidance
+    graph (serl, sjrl, cmaes: the graph arrives as ``guidance``)."""
+
+
+class LearnedNVCS(_Learned, NVCS):
+    """NVCS with a trained vertex policy (the seed paper's shield ablation)."""
+
+
+class LearnedNACS(_Learned, NACS):
+    """NACS with a trained primitive-action policy (:class:`ActionPolicy`)."""
+
+
+SHIELDS = {"causal_pibt": LearnedCausalPIBT, "nvcs": LearnedNVCS, "nacs": LearnedNACS}
+"""The planner an agent policy is trained and run within (``[train] shield``)."""
+
+
+def learned_planner(name: str, world, heuristic, guidance, seed=0, policy=None) -> Planner:
+    """The planner ``name`` (a learned one runs within Causal PIBT, nvcs and nacs within
+    themselves) with ``policy`` proposing; ValueError where the policy's kind of
+    proposals does not fit the planner (an action policy needs nacs and only nacs)."""
+    shield = name if name in SHIELDS else "causal_pibt"
+    takes = "actions" if shield == "nacs" else "vertices"
+    if policy is not None and policy.proposes != takes:
+        raise ValueError(
+            f"this checkpoint's policy proposes {policy.proposes}, planner {name} takes {takes}"
+        )
+    planner = SHIELDS[shield](world, heuristic, guidance, seed, policy)
+    planner.name = name
+    return planner

@@ -30,9 +30,9 @@ from sjrl.guidance import HeuristicTable, resolve
 from sjrl.kinematics import get_model
 from sjrl.learn import checkpoint as ckpt
 from sjrl.learn.cmaes import evaluate_guidance, optimise_guidance
-from sjrl.learn.networks import AgentNet, CriticNet, GuidanceNet, as_tensors, valid_edges
+from sjrl.learn.networks import GuidanceNet, as_tensors, valid_edges
 from sjrl.learn.obs import OBS_LAYOUT, neighbours
-from sjrl.learn.policy import AgentPolicy, LearnedCausalPIBT
+from sjrl.learn.policy import SHIELDS, ActionPolicy, AgentPolicy, LearnedCausalPIBT
 from sjrl.learn.ppo import (
     GUIDANCE_PPO,
     PPOConfig,
@@ -47,14 +47,16 @@ from sjrl.world import World
 
 
 def load_trained(path: Path, map_: Map, model: str) -> tuple[np.ndarray | None, Any]:
-    """(guidance graph or None, AgentPolicy or None) of a checkpoint for this map/model."""
+    """(guidance graph or None, agent policy or None) of a checkpoint for this map/model;
+    the policy is an ActionPolicy for a checkpoint trained within nacs."""
     c = ckpt.load(path, map_, model, OBS_LAYOUT)
     policy = None
     if c.agent_state is not None:
-        actor = AgentNet(**c.meta.get("actor_config", {}))
+        kind = ActionPolicy if c.meta.get("shield") == "nacs" else AgentPolicy
+        actor = kind.network(**c.meta.get("actor_config", {}))
         actor.load_state_dict(c.agent_state)
         actor.eval()
-        policy = AgentPolicy(map_, actor)
+        policy = kind(map_, actor)
     return c.guidance, policy
 
 
@@ -65,6 +67,7 @@ class Rollout:
     obs: np.ndarray
     cand: np.ndarray
     mask: np.ndarray
+    prior: np.ndarray
     nbr_index: list[np.ndarray]
     nbr_valid: list[np.ndarray]
     actions: np.ndarray
@@ -80,15 +83,18 @@ class Rollout:
 def rollout(
     map_: Map, model: str, agents: int, steps: int, seed: int, policy: AgentPolicy,
     heuristic: HeuristicTable, distance: HeuristicTable, w: np.ndarray, gen: torch.Generator,
+    shield: str = "causal_pibt",
 ) -> Rollout:  # fmt: skip
-    """Run Causal PIBT with the sampling policy for ``steps`` timesteps, recording all."""
+    """Run ``shield`` (Causal PIBT, or a naive shield) with the sampling policy for
+    ``steps`` timesteps, recording all."""
     start = time.perf_counter()
     world = World(map_, model, agents, seed=seed)
-    planner = LearnedCausalPIBT(world, heuristic, w, seed)
-    v = policy.builder.view
+    planner = SHIELDS[shield](world, heuristic, w, seed)
+    v, choices = policy.builder.view, policy.actor.config["outputs"]
     obs = np.zeros((steps, agents, 7, v, v), np.float32)
     cand = np.zeros((steps, agents, 5), np.float32)
-    mask = np.zeros((steps, agents, 5), bool)
+    mask = np.zeros((steps, agents, choices), bool)
+    prior = np.zeros((steps, agents, choices), np.float32)
     actions = np.zeros((steps, agents), np.int64)
     logp = np.zeros((steps, agents), np.float32)
     values = np.zeros((steps, agents), np.float32)
@@ -97,10 +103,10 @@ def rollout(
     nbr_index, nbr_valid = [], []
     states = 4 * world.pos + world.ori if world.model.rotates else world.pos
     for t in range(steps):
-        inputs = policy.inputs(world, planner)
+        inputs, prior[t] = policy.observe(world, planner)
         with torch.no_grad():
             tensors = as_tensors(inputs)
-            logits = policy.logits(*tensors)
+            logits = policy.logits(*tensors, torch.from_numpy(prior[t]))
             values[t] = policy.critic(*tensors).numpy()
             dist = torch.distributions.Categorical(logits=logits)
             choice = torch.multinomial(dist.probs, 1, generator=gen).squeeze(1)
@@ -109,19 +115,20 @@ def rollout(
         nbr_index.append(inputs.nbr_index)
         nbr_valid.append(inputs.nbr_valid)
         actions[t] = choice.numpy()
-        decision[t] = planner.subgoal == world.pos  # FREE agents choose this timestep
+        decision[t] = planner.free(world)  # e.g. Causal PIBT's FREE agents
         goals = world.goal.copy()
         table, row = distance.rows(goals)
         before = table[row, states]
-        world.step(planner.plan(world, AgentPolicy.proposals(world, actions[t])))
+        world.step(planner.plan(world, policy.proposals(world, actions[t])))
         states = 4 * world.pos + world.ori if world.model.rotates else world.pos
         progress = before - table[row, states]  # dist to the goal held at t
         own = -1.0 + progress
         rewards[t] = shared_rewards(own, *neighbours(world, 2))
     with torch.no_grad():
         last = policy.critic(*as_tensors(policy.inputs(world, planner))).numpy()
-    return Rollout(obs, cand, mask, nbr_index, nbr_valid, actions, logp, values, decision,
-                   rewards, last, world.throughput, time.perf_counter() - start)  # fmt: skip
+    seconds = time.perf_counter() - start
+    return Rollout(obs, cand, mask, prior, nbr_index, nbr_valid, actions, logp, values,
+                   decision, rewards, last, world.throughput, seconds)  # fmt: skip
 
 
 def _pad_neighbours(index: list[np.ndarray], valid: list[np.ndarray]) -> tuple[np.ndarray, ...]:
@@ -144,6 +151,8 @@ def agent_update(policy: AgentPolicy, optimizer, roll: Rollout, config: PPOConfi
     obs = torch.from_numpy(roll.obs)
     cand = torch.from_numpy(roll.cand)
     mask = torch.from_numpy(roll.mask)
+    prior = torch.from_numpy(roll.prior)
+    choices = mask.shape[2]
     nbr_i, nbr_v = torch.from_numpy(nbr_i), torch.from_numpy(nbr_v)
 
     def flat(x):
@@ -168,8 +177,8 @@ def agent_update(policy: AgentPolicy, optimizer, roll: Rollout, config: PPOConfi
         offset = (torch.arange(ts.numel()) * n).view(-1, 1, 1)
         index = (nbr_i[ts] + offset).reshape(-1, k)
         args = (obs[ts].reshape(-1, *obs.shape[2:]), cand[ts].reshape(-1, 5), index,
-                nbr_v[ts].reshape(-1, k), mask[ts].reshape(-1, 5))  # fmt: skip
-        logits = policy.logits(*args)
+                nbr_v[ts].reshape(-1, k), mask[ts].reshape(-1, choices))  # fmt: skip
+        logits = policy.logits(*args, prior[ts].reshape(-1, choices))
         value = policy.critic(*args)
         local = torch.searchsorted(ts, rows // n) * n + rows % n
         return logits[local], value[local]
@@ -217,7 +226,7 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     w = resolve("uniform", map_)
     heuristic = HeuristicTable(map_, w, rotations=rotates)
     distance = HeuristicTable(map_, None, rotations=rotates, unit_cost=True)
-    policy = AgentPolicy(map_, AgentNet(), CriticNet())
+    policy = ActionPolicy(map_) if spec.shield == "nacs" else AgentPolicy(map_)
     config = PPOConfig(lr=spec.lr, rollout_steps=steps)
     optimizer = make_optimizer(list(policy.actor.parameters()) + list(policy.critic.parameters()),
                                config)  # fmt: skip
@@ -228,7 +237,7 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     log = TrainLog(out, iterations, progress, rows)
     for it in range(start_it, iterations):
         roll = rollout(map_, model, agents, steps, spec.seed * 100003 + it, policy, heuristic,
-                       distance, w, gen)  # fmt: skip
+                       distance, w, gen, spec.shield)  # fmt: skip
         t0 = time.perf_counter()
         metrics = agent_update(policy, optimizer, roll, config, gen)
         row = {
@@ -244,7 +253,7 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     log.close()
     final = log.rows[-1] if log.rows else {}
     meta = _meta(scenario, map_, "sarl", {
-        "actor_config": policy.actor.config, "ppo": config.to_dict(),
+        "actor_config": policy.actor.config, "shield": spec.shield, "ppo": config.to_dict(),
         "iterations": iterations, "final": final,
     })  # fmt: skip
     ckpt.save(out, ckpt.Checkpoint(meta, policy.actor.state_dict(), policy.critic.state_dict()))
@@ -263,7 +272,7 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     uniform_w = resolve("uniform", map_)
     uniform_h = HeuristicTable(map_, uniform_w, rotations=rotates)
     distance = HeuristicTable(map_, None, rotations=rotates, unit_cost=True)
-    policy = AgentPolicy(map_, AgentNet(), CriticNet())
+    policy = AgentPolicy(map_)
     config = PPOConfig(lr=spec.lr, rollout_steps=steps)
     agent_opt = make_optimizer(
         list(policy.actor.parameters()) + list(policy.critic.parameters()), config
@@ -313,7 +322,7 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
         state.save(it + 1, log.rows)
     log.close()
     meta = _meta(scenario, map_, "sjrl", {
-        "actor_config": policy.actor.config, "ppo": config.to_dict(),
+        "actor_config": policy.actor.config, "shield": "causal_pibt", "ppo": config.to_dict(),
         "guidance_ppo": GUIDANCE_PPO.to_dict(), "iterations": iterations,
         "warmup_iterations": warmup, "final": log.rows[-1],
     })  # fmt: skip

@@ -15,14 +15,13 @@ def make_planner(name: str, world, heuristic, guidance, seed: int = 0, policy=No
     """The planner called ``name`` for ``world``; ValueError for unknown names or models.
 
     The learned planners (sarl, serl, sjrl, cmaes) are Causal PIBT with a trained agent
-    ``policy`` (sjrl.learn.policy.AgentPolicy, or None) and a trained ``guidance`` graph.
+    ``policy`` (sjrl.learn.policy.AgentPolicy, or None) and a trained ``guidance`` graph;
+    nvcs and nacs with a ``policy`` take its proposals (the shield ablation).
     """
-    if name in LEARNED_PLANNERS:
-        from sjrl.learn.policy import LearnedCausalPIBT  # torch only when asked for
+    if name in LEARNED_PLANNERS or policy is not None:
+        from sjrl.learn.policy import learned_planner  # torch only when asked for
 
-        planner = LearnedCausalPIBT(world, heuristic, guidance, seed, policy)
-        planner.name = name
-        return planner
+        return learned_planner(name, world, heuristic, guidance, seed, policy)
     try:
         cls = PLANNER_CLASSES[name]
     except KeyError:

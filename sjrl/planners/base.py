@@ -39,6 +39,10 @@ class Planner:
     def plan(self, world: World, proposals: np.ndarray | None = None) -> np.ndarray:
         raise NotImplementedError
 
+    def free(self, world: World) -> np.ndarray:
+        """``bool [N]``: the agents that choose their next step this timestep (all, here)."""
+        return np.ones(world.num_agents, dtype=bool)
+
     def _advance_priorities(self, world: World) -> np.ndarray:
         """Update priorities for this timestep; agents in decreasing priority order."""
         update_priorities(self.priority, world.just_finished)

@@ -26,6 +26,10 @@ class CausalPIBT(Planner):
         # An agent is FREE when it stands on its subgoal, BUSY otherwise.
         self.subgoal = world.pos.copy()
 
+    def free(self, world: World) -> np.ndarray:
+        """FREE agents (on their subgoal) choose; BUSY ones keep going."""
+        return self.subgoal == world.pos
+
     def plan(self, world: World, proposals: np.ndarray | None = None) -> np.ndarray:
         pos, V = world.pos, world.map.num_vertices
         order = self._advance_priorities(world)

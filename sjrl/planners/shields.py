@@ -60,15 +60,22 @@ class NACS(_Shield):
 
     def _best_rotation_actions(self, world: World) -> np.ndarray:
         """Per agent, the action minimising its cost plus the heuristic of the next state."""
-        pos, ori, w = world.pos, world.ori, self.guidance
-        table, row = self.heuristic.rows(world.goal)
-        ahead = world.map.nbr[pos, ori]
-        keys = np.empty((world.num_agents, 4))
-        keys[:, FW] = np.where(
-            ahead >= 0, w[pos, ori] + table[row, 4 * np.maximum(ahead, 0) + ori], np.inf
-        )
-        keys[:, CR] = w[pos, 4] + table[row, 4 * pos + (ori + 1) % 4]
-        keys[:, CCR] = w[pos, 4] + table[row, 4 * pos + (ori + 3) % 4]
-        keys[:, W] = w[pos, 4] + table[row, 4 * pos + ori]
+        keys = action_keys(world, self.heuristic, self.guidance)
         keys += self.rng.random(keys.shape) * 1e-3
         return np.argmin(keys, axis=1)
+
+
+def action_keys(world: World, heuristic, w: np.ndarray) -> np.ndarray:
+    """``float [N, 4]`` over FW, CR, CCR, W (rotating models): each action's cost plus the
+    heuristic of the state it leads to; FW into a wall is inf."""
+    pos, ori = world.pos, world.ori
+    table, row = heuristic.rows(world.goal)
+    ahead = world.map.nbr[pos, ori]
+    keys = np.empty((world.num_agents, 4))
+    keys[:, FW] = np.where(
+        ahead >= 0, w[pos, ori] + table[row, 4 * np.maximum(ahead, 0) + ori], np.inf
+    )
+    keys[:, CR] = w[pos, 4] + table[row, 4 * pos + (ori + 1) % 4]
+    keys[:, CCR] = w[pos, 4] + table[row, 4 * pos + (ori + 3) % 4]
+    keys[:, W] = w[pos, 4] + table[row, 4 * pos + ori]
+    return keys

@@ -98,7 +98,7 @@ TABLES: dict[str, tuple[str, ...]] = {
     "output": ("trace", "json", "heatmap", "poses", "record"),
     "train": (
         "method", "iterations", "rollout_steps", "lr", "seed", "popsize", "warmup", "shield",
-        "out",
+        "workers", "out",
     ),  # fmt: skip
 }
 # Tables and keys that later issues will add; naming them gets "not supported yet"
@@ -444,6 +444,7 @@ class TrainSpec:
     popsize: int = 8  # CMA-ES population (cmaes)
     warmup: int | None = None  # sjrl: agent warm-up iterations; None: a third of them
     shield: str = "causal_pibt"  # sarl: the planner the agent policy acts within
+    workers: int = 1  # serl, cmaes: processes that score the sampled guidance graphs
     out: Path | None = None  # checkpoint path stem; default models/policies/SCENARIO-METHOD
 
     def __post_init__(self) -> None:
@@ -455,7 +456,7 @@ class TrainSpec:
                 table="train",
                 key="shield",
             )
-        for key in ("iterations", "rollout_steps", "popsize"):
+        for key in ("iterations", "rollout_steps", "popsize", "workers"):
             _positive_int(getattr(self, key), "train", key)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ScenarioError(
@@ -685,6 +686,7 @@ class Scenario:
                 "popsize": self.train.popsize,
                 **({} if self.train.warmup is None else {"warmup": self.train.warmup}),
                 "shield": self.train.shield,
+                "workers": self.train.workers,
                 "out": text(self.train.out),
             },
             "output": {k: text(getattr(self.output, k)) for k in TABLES["output"]},
@@ -835,6 +837,7 @@ def _parse(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenar
         popsize=t.get("popsize", 8),
         warmup=t.get("warmup"),
         shield=_string(t.get("shield", "causal_pibt"), "train", "shield"),
+        workers=t.get("workers", 1),
         out=optional_path("train", "out"),
     )
     return Scenario(

@@ -259,9 +259,8 @@ def test_sarl_within_a_naive_shield_runs_in_that_shield_only(tmp_path, capsys, s
     assert policy.proposes == ("actions" if shield == "nacs" else "vertices")
     scen = tmp_path / "e.toml"
     for planner in (shield, "sarl"):
-        scen.write_text(
-            SCENARIO.format(method="sarl") + f'[planner]\nname = "{planner}"\ncheckpoint = "{out}"\n'
-        )
+        table = f'[planner]\nname = "{planner}"\ncheckpoint = "{out}"\n'
+        scen.write_text(SCENARIO.format(method="sarl") + table)
         code = cli.main(["run", str(scen), "--quiet", "--json", str(tmp_path / "e.json")])
         if planner == shield or shield == "nvcs":  # a vertex policy runs in either
             assert code == 0
@@ -269,3 +268,13 @@ def test_sarl_within_a_naive_shield_runs_in_that_shield_only(tmp_path, capsys, s
         else:
             assert code == 2
             assert "policy proposes actions, planner sarl takes vertices" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("method", ["serl", "cmaes"])
+def test_scoring_workers_do_not_change_the_training(tmp_path, method):
+    path = write(tmp_path, method)
+    one = train(load_scenario(path), tmp_path / "one", progress=False)
+    path.write_text(SCENARIO.format(method=method) + "workers = 2\n")
+    two = train(load_scenario(path), tmp_path / "two", progress=False)
+    figure = "best" if method == "cmaes" else "charts/throughput"
+    assert [r[figure] for r in one["log"]] == [r[figure] for r in two["log"]]

@@ -47,6 +47,7 @@ def optimise_guidance(
     bounds: tuple[float, float] = DEFAULT_BOUNDS,
     progress: Callable[[dict[str, Any]], None] | None = None,
     diagonal: bool | None = None,
+    map_fn: Callable = map,
 ) -> tuple[np.ndarray, list[dict[str, Any]]]:
     """Maximise ``evaluate(w)`` (a throughput) over guidance graphs; ``(best_w, history)``.
 
@@ -69,7 +70,8 @@ def optimise_guidance(
     ``mean`` / ``max`` / ``min`` (of that generation's throughputs), ``sigma``,
     ``evaluations`` (so far) and ``seconds`` (since the start); ``progress`` is called
     with each entry as it is made. ``best_w`` is ``[V, 5]`` float64 with inf on the
-    edges that leave the map.
+    edges that leave the map. ``map_fn(evaluate, graphs)`` scores a generation (e.g. a
+    process pool's ``map``; the builtin ``map`` by default).
     """
     lo, hi = (float(b) for b in bounds)
     if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo < hi):
@@ -141,7 +143,9 @@ def optimise_guidance(
     for iteration in range(1, iterations + 1):
         xs = es.ask()
         graphs = [to_graph(np.asarray(x)) for x in xs]
-        scores = np.array([_score(evaluate, w, iteration) for w in graphs])
+        scores = np.array(
+            [_checked(v, iteration) for v in map_fn(evaluate, [w.copy() for w in graphs])]
+        )
         evaluations += len(graphs)
         es.tell(xs, (-scores).tolist())  # cma minimises
         k = int(np.argmax(scores))
@@ -196,7 +200,11 @@ def _start_graph(
 
 def _score(evaluate: Callable[[np.ndarray], float], w: np.ndarray, iteration: int) -> float:
     # The evaluator gets its own copy, so that it cannot alter what is recorded as best.
-    value = float(evaluate(w.copy()))
+    return _checked(evaluate(w.copy()), iteration)
+
+
+def _checked(value: Any, iteration: int) -> float:
+    value = float(value)
     if not np.isfinite(value):
         raise ValueError(f"evaluate returned {value} at iteration {iteration}; need a number")
     return value

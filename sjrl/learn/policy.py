@@ -126,20 +126,20 @@ class LearnedNACS(_Learned, NACS):
     """NACS with a trained primitive-action policy (:class:`ActionPolicy`)."""
 
 
-SHIELDS = {"causal_pibt": LearnedCausalPIBT, "nvcs": LearnedNVCS, "nacs": LearnedNACS}
-"""The planner an agent policy is trained and run within (``[train] shield``)."""
+SHIELD_PLANNERS = {"causal_pibt": LearnedCausalPIBT, "nvcs": LearnedNVCS, "nacs": LearnedNACS}
+"""The planner class of each ``[train] shield`` (sjrl.scenario.SHIELDS)."""
 
 
 def learned_planner(name: str, world, heuristic, guidance, seed=0, policy=None) -> Planner:
     """The planner ``name`` (a learned one runs within Causal PIBT, nvcs and nacs within
     themselves) with ``policy`` proposing; ValueError where the policy's kind of
     proposals does not fit the planner (an action policy needs nacs and only nacs)."""
-    shield = name if name in SHIELDS else "causal_pibt"
+    shield = name if name in SHIELD_PLANNERS else "causal_pibt"
     takes = "actions" if shield == "nacs" else "vertices"
     if policy is not None and policy.proposes != takes:
         raise ValueError(
             f"this checkpoint's policy proposes {policy.proposes}, planner {name} takes {takes}"
         )
-    planner = SHIELDS[shield](world, heuristic, guidance, seed, policy)
+    planner = SHIELD_PLANNERS[shield](world, heuristic, guidance, seed, policy)
     planner.name = name
     return planner

@@ -9,15 +9,20 @@ timestep: -1, plus the progress ``dist(s_t, g) - dist(s_t+1, g)`` in unit-cost t
 (summed between an agent's decisions this is the progress from decision to decision), plus
 the mean reward of the agents in its 5x5 view. Advantages by decision-point GAE, then a
 PPO update (lr, clip 0.2, GAE lambda 0.95, gamma 0.99, max grad norm 1, target KL 0.02).
-The guidance graph stays uniform (the warm-up setting of the seed paper).
+The guidance graph stays uniform (the warm-up setting of the seed paper). With
+``[train] shield = "nvcs" | "nacs"`` a naive shield takes Causal PIBT's place (ablation).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import functools
+import multiprocessing
 import sys
 import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,7 +37,7 @@ from sjrl.learn import checkpoint as ckpt
 from sjrl.learn.cmaes import evaluate_guidance, optimise_guidance
 from sjrl.learn.networks import GuidanceNet, as_tensors, valid_edges
 from sjrl.learn.obs import OBS_LAYOUT, neighbours
-from sjrl.learn.policy import SHIELDS, ActionPolicy, AgentPolicy, LearnedCausalPIBT
+from sjrl.learn.policy import SHIELD_PLANNERS, ActionPolicy, AgentPolicy, LearnedCausalPIBT
 from sjrl.learn.ppo import (
     GUIDANCE_PPO,
     PPOConfig,
@@ -89,7 +94,7 @@ def rollout(
     ``steps`` timesteps, recording all."""
     start = time.perf_counter()
     world = World(map_, model, agents, seed=seed)
-    planner = SHIELDS[shield](world, heuristic, w, seed)
+    planner = SHIELD_PLANNERS[shield](world, heuristic, w, seed)
     v, choices = policy.builder.view, policy.actor.config["outputs"]
     obs = np.zeros((steps, agents, 7, v, v), np.float32)
     cand = np.zeros((steps, agents, 5), np.float32)
@@ -342,9 +347,11 @@ def _train_cmaes(scenario, map_, out, iterations, progress) -> dict[str, Any]:
         if scenario.planner.guidance in ("uniform", "expert")
         else "uniform"
     )
-    best, history = optimise_guidance(map_, evaluate, iterations, popsize=spec.popsize,
-                                      seed=spec.seed, x0=x0,
-                                      progress=lambda entry: log.add(entry, "best"))  # fmt: skip
+    with _scoring_map(spec.workers) as map_fn:
+        best, history = optimise_guidance(
+            map_, evaluate, iterations, popsize=spec.popsize, seed=spec.seed, x0=x0,
+            progress=lambda entry: log.add(entry, "best"), map_fn=map_fn,
+        )  # fmt: skip
     log.close()
     meta = _meta(scenario, map_, "cmaes", {"iterations": iterations, "final": history[-1]})
     ckpt.save(out, ckpt.Checkpoint(meta, guidance=best))
@@ -417,9 +424,9 @@ def _guidance_net(scenario, map_) -> GuidanceNet:
 
 
 def _train_serl(scenario, map_, out, iterations, resume, progress) -> dict[str, Any]:
-    """SERL: the guidance network as a one-step bandit. Each iteration samples ``popsize``
-    guidance graphs, scores each by the throughput of causal_pibt (the agents' shared
-    reward), and takes a PPO step with the normalised returns as advantages."""
+    """SERL: the guidance network as a one-step game of the vertices. Each iteration
+    samples ``popsize`` guidance graphs, scores each by the throughput of causal_pibt (the
+    agents' shared reward), and takes a PPO update with the normalised returns."""
     spec = scenario.train
     model, agents, steps = scenario.model, scenario.agents.count, spec.rollout_steps
     features = torch.from_numpy(guidance_features(map_, model, agents, steps, spec.seed))
@@ -430,27 +437,44 @@ def _train_serl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     state = TrainState(out, "serl", gen, guidance=net, optimizer=optimizer)
     start_it, rows = state.restore() if resume else (0, [])
     log = TrainLog(out, iterations, progress, rows)
-    for it in range(start_it, iterations):
-        t0 = time.perf_counter()
-        samples = [net.sample(features, map_, gen, return_raw=True) for _ in range(spec.popsize)]
-        returns = torch.tensor([evaluate(w) for w, _ in samples], dtype=torch.float32)
-        x = torch.stack([raw for _, raw in samples])
-        metrics = guidance_update(net, optimizer, features, map_, x, returns, gen)
-        row = {
-            "iteration": it + 1,
-            "charts/throughput": float(returns.mean()),
-            "charts/throughput_best_sample": float(returns.max()),
-            "charts/iteration_s": time.perf_counter() - t0,
-            **metrics,
-        }
-        log.add(row)
-        state.save(it + 1, log.rows)
+    with _scoring_map(spec.workers) as map_fn:
+        for it in range(start_it, iterations):
+            t0 = time.perf_counter()
+            samples = [
+                net.sample(features, map_, gen, return_raw=True) for _ in range(spec.popsize)
+            ]
+            scores = list(map_fn(evaluate, [w for w, _ in samples]))
+            returns = torch.tensor(scores, dtype=torch.float32)
+            x = torch.stack([raw for _, raw in samples])
+            metrics = guidance_update(net, optimizer, features, map_, x, returns, gen)
+            row = {
+                "iteration": it + 1,
+                "charts/throughput": float(returns.mean()),
+                "charts/throughput_best_sample": float(returns.max()),
+                "charts/iteration_s": time.perf_counter() - t0,
+                **metrics,
+            }
+            log.add(row)
+            state.save(it + 1, log.rows)
     log.close()
     meta = _meta(scenario, map_, "serl", {"iterations": iterations, "final": log.rows[-1],
                                          "ppo": GUIDANCE_PPO.to_dict()})  # fmt: skip
     guidance = net.mean_costs(features, map_)  # means at inference
     ckpt.save(out, ckpt.Checkpoint(meta, guidance_state=net.state_dict(), guidance=guidance))
     return {"method": "serl", "out": str(out), "log": log.rows}
+
+
+@contextlib.contextmanager
+def _scoring_map(workers: int) -> Iterator[Callable]:
+    """``map`` for scoring guidance graphs: the builtin one, or a pool of ``workers``
+    processes (forked, as sjrl run's: scoring runs only numpy and numba planners). The
+    scores do not depend on the count."""
+    if workers == 1:
+        yield map
+        return
+    context = multiprocessing.get_context("fork" if sys.platform.startswith("linux") else None)
+    with ProcessPoolExecutor(workers, mp_context=context) as pool:
+        yield pool.map
 
 
 class TrainState:

@@ -9,6 +9,9 @@ Three suites, each printing a table and optionally adding to one JSON file:
   with the peak memory of the process;
 - ``throughput``: mean and std over seeds of every planner/model pair with uniform and
   expert guidance on warehouse_small and sortation_small;
+- ``learning``: agent-policy inference per timestep at ``--agents`` on warehouse_small
+  (observations and network, one thread), and the training rollout speed and PPO update
+  time of ``sjrl train`` on the small training warehouse (32 agents x 64 steps);
 - ``physics``: physical execution of 256 robots on the generated warehouse (the
   warehouse_small layout): real-time factor of both fidelities, merged forward moves on
   and off (smart preset), and r2 + causal_pibt against standard + pibt under ADG
@@ -36,7 +39,7 @@ from sjrl.guidance import HeuristicTable, resolve
 from sjrl.planners import make_planner
 from sjrl.world import World
 
-SUITES = ("speed", "large", "throughput", "physics")
+SUITES = ("speed", "large", "throughput", "learning", "physics")
 # (planner, model) pairs of the throughput table, in the order of the issue.
 PAIRS = (
     ("causal_pibt", "r2"),
@@ -76,6 +79,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=0,
         help="pin the process to this CPU core (-1: do not pin); timings are per core",
+    )
+    parser.add_argument(
+        "--policy-steps", type=int, default=32, help="timed timesteps of policy inference"
     )
     parser.add_argument(
         "--physics-steps", type=int, default=512, help="planned timesteps in the physics suite"
@@ -219,6 +225,63 @@ def throughput_suite(args) -> list[dict]:
     return rows
 
 
+def learning_suite(args) -> list[dict]:
+    import torch
+
+    from sjrl.learn.networks import as_tensors
+    from sjrl.learn.policy import AgentPolicy, LearnedCausalPIBT
+    from sjrl.learn.ppo import PPOConfig, make_optimizer
+    from sjrl.learn.train import agent_update, rollout
+
+    torch.set_num_threads(1)  # as sjrl train; the issue's budget is per CPU core
+    torch.manual_seed(0)
+    map_ = find_map("warehouse_small", args.maps)
+    w = resolve("uniform", map_)
+    world = World(map_, "r2", args.agents, seed=0)
+    policy = AgentPolicy(map_)  # an untrained net costs what a trained one does
+    planner = LearnedCausalPIBT(world, HeuristicTable(map_, w, rotations=True), w, 0, policy)
+    obs_s, net_s = np.zeros(args.policy_steps), np.zeros(args.policy_steps)
+    for t in range(args.policy_steps):
+        t0 = time.perf_counter()
+        inputs, prior = policy.observe(world, planner)
+        t1 = time.perf_counter()
+        with torch.no_grad():
+            logits = policy.logits(*as_tensors(inputs), torch.from_numpy(prior))
+        obs_s[t], net_s[t] = t1 - t0, time.perf_counter() - t1
+        world.step(planner.plan(world, policy.proposals(world, logits.argmax(1).numpy())))
+    rows = [
+        {
+            "case": "agent policy inference (obs + AgentNet)",
+            "map": map_.name,
+            "agents": args.agents,
+            "obs_ms": 1e3 * obs_s.mean(),
+            "network_ms": 1e3 * net_s.mean(),
+            "inference_ms": 1e3 * (obs_s + net_s).mean(),
+        }
+    ]
+    train_map = grid.generate("warehouse:rows=2,cols=4")
+    w = resolve("uniform", train_map)
+    heuristic = HeuristicTable(train_map, w, rotations=True)
+    distance = HeuristicTable(train_map, None, rotations=True, unit_cost=True)
+    policy = AgentPolicy(train_map)
+    gen = torch.Generator().manual_seed(0)
+    roll = rollout(train_map, "r2", 32, 64, 0, policy, heuristic, distance, w, gen)
+    config = PPOConfig(lr=1e-3, rollout_steps=64)
+    optimizer = make_optimizer([*policy.actor.parameters(), *policy.critic.parameters()], config)
+    t0 = time.perf_counter()
+    agent_update(policy, optimizer, roll, config, gen)
+    rows.append(
+        {
+            "case": "sjrl train rollout + PPO update",
+            "map": train_map.name,
+            "agents": 32,
+            "agent_steps_per_s": 32 * 64 / roll.seconds,
+            "update_s": time.perf_counter() - t0,
+        }
+    )
+    return rows
+
+
 def physics_suite(args) -> list[dict]:
     from sjrl.runner import run_scenario, summary_json
     from sjrl.scenario import parse_scenario
@@ -279,6 +342,16 @@ def print_rows(suite: str, rows: list[dict]) -> None:
                 f"{r['case']:44} {r['map']:18} {r['guidance']:8} "
                 f"{r['seconds']:7.3f} s  {r['megabytes']:6.1f} MB"
             )
+        elif "inference_ms" in r:
+            print(
+                f"{r['case']:44} {r['map']:18} N={r['agents']:<5} {r['inference_ms']:.2f} ms/step "
+                f"(observations {r['obs_ms']:.2f}, network {r['network_ms']:.2f})"
+            )
+        elif "agent_steps_per_s" in r:
+            print(
+                f"{r['case']:44} {r['map']:18} N={r['agents']:<5} "
+                f"{r['agent_steps_per_s']:.0f} agent-steps/s, PPO update {r['update_s']:.2f} s"
+            )
         elif "planner_ms_per_step" in r:
             extra = f"  first step {r['planner_ms_first_step']:.0f} ms"
             if "peak_rss_mb" in r:
@@ -306,6 +379,7 @@ def main(args: argparse.Namespace) -> int:
             "speed": speed_suite,
             "large": large_suite,
             "throughput": throughput_suite,
+            "learning": learning_suite,
             "physics": physics_suite,
         }[suite]
         rows = run_suite(args)

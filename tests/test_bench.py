@@ -1,0 +1,32 @@
+"""sjrl bench: the learning suite's figures (the other suites take minutes)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import pytest
+
+from sjrl import bench, cli
+
+
+def test_learning_suite_reports_inference_and_rollout_speed(tmp_path, capsys):
+    out = tmp_path / "b.json"
+    code = cli.main(
+        ["bench", "--suite", "learning", "--agents", "16", "--policy-steps", "2", "--cpu", "-1",
+         "--json", str(out)]
+    )  # fmt: skip
+    assert code == 0
+    inference, training = json.loads(out.read_text())["learning"]
+    assert inference["agents"] == 16 and inference["inference_ms"] > 0
+    parts = inference["obs_ms"] + inference["network_ms"]
+    assert inference["inference_ms"] == pytest.approx(parts)
+    assert training["agent_steps_per_s"] > 0 and training["update_s"] > 0
+    printed = capsys.readouterr().out
+    assert "== learning ==" in printed and "agent-steps/s" in printed
+
+
+def test_learning_is_a_suite():
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    assert parser.parse_args(["--suite", "learning"]).suite == ["learning"]

@@ -293,7 +293,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--resume",
         action="store_true",
-        help="continue from NAME.state.pt if it exists (sarl, serl, sjrl)",
+        help="continue from NAME.state.pt if it exists",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)

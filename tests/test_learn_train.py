@@ -127,12 +127,8 @@ def test_train_cli_errors(tmp_path, capsys):
     assert cli.main(["train", str(scen), "--device", "cuda", "--quiet"]) == 2
     assert cli.main(["train", str(scen), "--iterations", "0", "--quiet"]) == 2
     assert cli.main(["train", str(tmp_path / "missing.toml")]) == 2
-    cmaes = tmp_path / "c" / "t.toml"
-    cmaes.parent.mkdir()
-    cmaes.write_text(SCENARIO.format(method="cmaes"))
-    assert cli.main(["train", str(cmaes), "--resume", "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert err.count("sjrl: error:") == 4 and "a cmaes run starts over" in err
+    assert err.count("sjrl: error:") == 3
 
 
 def test_serl_checkpoint_carries_the_mean_guidance_graph(tmp_path):
@@ -278,3 +274,16 @@ def test_scoring_workers_do_not_change_the_training(tmp_path, method):
     two = train(load_scenario(path), tmp_path / "two", progress=False)
     figure = "best" if method == "cmaes" else "charts/throughput"
     assert [r[figure] for r in one["log"]] == [r[figure] for r in two["log"]]
+
+
+def test_cmaes_resume_continues_exactly_where_it_stopped(tmp_path):
+    scenario = load_scenario(write(tmp_path, "cmaes"))
+    straight = train(scenario, tmp_path / "straight", iterations=3, progress=False)
+    train(scenario, tmp_path / "split", iterations=2, progress=False)
+    resumed = train(scenario, tmp_path / "split", iterations=3, resume=True, progress=False)
+    assert [e["iteration"] for e in resumed["log"]] == [0, 1, 2, 3]
+    for a, b in zip(resumed["log"], straight["log"], strict=True):
+        assert (a["best"], a["mean"], a["sigma"]) == (b["best"], b["mean"], b["sigma"])
+    m = generate("warehouse:rows=1,cols=2")
+    assert np.array_equal(load_trained(tmp_path / "split", m, "r2")[0],
+                          load_trained(tmp_path / "straight", m, "r2")[0])  # fmt: skip

@@ -48,6 +48,8 @@ def optimise_guidance(
     progress: Callable[[dict[str, Any]], None] | None = None,
     diagonal: bool | None = None,
     map_fn: Callable = map,
+    state: dict[str, Any] | None = None,
+    save: Callable[[dict[str, Any]], None] | None = None,
 ) -> tuple[np.ndarray, list[dict[str, Any]]]:
     """Maximise ``evaluate(w)`` (a throughput) over guidance graphs; ``(best_w, history)``.
 
@@ -71,7 +73,9 @@ def optimise_guidance(
     ``evaluations`` (so far) and ``seconds`` (since the start); ``progress`` is called
     with each entry as it is made. ``best_w`` is ``[V, 5]`` float64 with inf on the
     edges that leave the map. ``map_fn(evaluate, graphs)`` scores a generation (e.g. a
-    process pool's ``map``; the builtin ``map`` by default).
+    process pool's ``map``; the builtin ``map`` by default). ``save(state)`` is called
+    after every generation with a picklable state; passing it back as ``state`` continues
+    the run exactly where it stopped (up to ``iterations`` generations in all).
     """
     lo, hi = (float(b) for b in bounds)
     if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo < hi):
@@ -95,12 +99,11 @@ def optimise_guidance(
         w[variables] = np.clip(x, lo, hi)
         return w
 
-    rng = np.random.default_rng(seed)
     options: dict[str, Any] = {
         "bounds": [lo, hi],
         "BoundaryHandler": "BoundTransform",
         "seed": np.nan,  # "do nothing": our own generator below draws every sample
-        "randn": lambda *shape: rng.standard_normal(shape),
+        "randn": _Normal(np.random.default_rng(seed)),
         "CMA_diagonal": diagonal,
         "verbose": -9,
         "verb_log": 0,
@@ -116,13 +119,14 @@ def optimise_guidance(
     }
     if popsize is not None:
         options["popsize"] = popsize
-    es = cma.CMAEvolutionStrategy(start[variables], sigma0, options)
-
     t0 = time.perf_counter()
-    best = _score(evaluate, start, 0)
-    best_w = start
-    evaluations = 1
-    history: list[dict[str, Any]] = []
+    if state is None:
+        es = cma.CMAEvolutionStrategy(start[variables], sigma0, options)
+        best, best_w, evaluations = _score(evaluate, start, 0), start, 1
+        history: list[dict[str, Any]] = []
+    else:
+        es, best, best_w = state["es"], state["best"], state["best_w"]
+        evaluations, history = state["evaluations"], list(state["history"])
 
     def record(iteration: int, scores: np.ndarray) -> None:
         entry = {
@@ -139,8 +143,9 @@ def optimise_guidance(
         if progress is not None:
             progress(entry)
 
-    record(0, np.array([best]))
-    for iteration in range(1, iterations + 1):
+    if state is None:
+        record(0, np.array([best]))
+    for iteration in range(len(history), iterations + 1):
         xs = es.ask()
         graphs = [to_graph(np.asarray(x)) for x in xs]
         scores = np.array(
@@ -152,6 +157,9 @@ def optimise_guidance(
         if scores[k] > best:
             best, best_w = float(scores[k]), graphs[k]
         record(iteration, scores)
+        if save is not None:
+            save({"es": es, "best": best, "best_w": best_w, "evaluations": evaluations,
+                  "history": history})  # fmt: skip
     return best_w.copy(), history
 
 
@@ -183,6 +191,16 @@ def evaluate_guidance(
     if not throughputs:
         raise ValueError("evaluate_guidance needs at least one seed")
     return float(np.mean(throughputs))
+
+
+class _Normal:
+    """cma's ``randn``, drawing from our generator (a class, so that a run's state pickles)."""
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+
+    def __call__(self, *shape: int) -> np.ndarray:
+        return self.rng.standard_normal(shape)
 
 
 def _start_graph(

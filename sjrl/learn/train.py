@@ -200,9 +200,7 @@ def train(scenario: Scenario, out: Path, iterations: int | None = None, resume: 
     torch.manual_seed(spec.seed)
     torch.set_num_threads(1)  # rollouts are small; one thread is the fair, repeatable choice
     if spec.method == "cmaes":
-        if resume:
-            raise ValueError("--resume is for sarl, serl and sjrl; a cmaes run starts over")
-        return _train_cmaes(scenario, map_, out, iterations, progress)
+        return _train_cmaes(scenario, map_, out, iterations, resume, progress)
     if spec.method == "serl":
         return _train_serl(scenario, map_, out, iterations, resume, progress)
     if spec.method == "sjrl":
@@ -338,19 +336,26 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     return {"method": "sjrl", "out": str(out), "log": log.rows}
 
 
-def _train_cmaes(scenario, map_, out, iterations, progress) -> dict[str, Any]:
+def _train_cmaes(scenario, map_, out, iterations, resume, progress) -> dict[str, Any]:
     spec = scenario.train
     evaluate = _guidance_score(scenario, map_)
-    log = TrainLog(out, iterations + 1, progress)  # + the start graph's evaluation
+    state = TrainState(out, "cmaes")
+    saved = state.load() if resume else None
+    log = TrainLog(out, iterations + 1, progress, saved["log"] if saved else None)  # + start
     x0 = (
         str(scenario.planner.guidance)
         if scenario.planner.guidance in ("uniform", "expert")
         else "uniform"
     )
+
+    def save(run: dict[str, Any]) -> None:
+        state.save(run["history"][-1]["iteration"], run["history"], run=run)
+
     with _scoring_map(spec.workers) as map_fn:
         best, history = optimise_guidance(
             map_, evaluate, iterations, popsize=spec.popsize, seed=spec.seed, x0=x0,
             progress=lambda entry: log.add(entry, "best"), map_fn=map_fn,
+            state=saved["run"] if saved else None, save=save,
         )  # fmt: skip
     log.close()
     meta = _meta(scenario, map_, "cmaes", {"iterations": iterations, "final": history[-1]})
@@ -479,31 +484,42 @@ def _scoring_map(workers: int) -> Iterator[Callable]:
 
 class TrainState:
     """``out.state.pt``, rewritten after every iteration: the run's modules and optimisers
-    (``parts``), its generator, the iteration reached and the log. ``--resume`` restores
-    it, so a resumed run continues exactly as an uninterrupted one would."""
+    (``parts``), its generator, the iteration reached, the log and any picklable extras
+    (cmaes: the optimiser). ``--resume`` restores it, so a resumed run continues exactly
+    as an uninterrupted one would."""
 
-    def __init__(self, out: Path, method: str, gen: torch.Generator, **parts: Any):
+    def __init__(self, out: Path, method: str, gen: torch.Generator | None = None, **parts):
         self.path = Path(out).with_suffix(".state.pt")
         self.method, self.gen, self.parts = method, gen, parts
 
-    def restore(self) -> tuple[int, list[dict]]:
-        """(iterations done, log rows) from the state file; (0, []) when there is none."""
+    def load(self) -> dict[str, Any] | None:
+        """The saved state (parts not yet restored), or None when there is none."""
         if not self.path.is_file():
-            return 0, []
+            return None
         state = torch.load(self.path, weights_only=False)
         if state.get("method") != self.method:
             raise ValueError(
                 f"{self.path} is the state of a {state.get('method')} run, not {self.method}"
             )
+        return state
+
+    def restore(self) -> tuple[int, list[dict]]:
+        """(iterations done, log rows) after restoring every part; (0, []) without a state."""
+        state = self.load()
+        if state is None:
+            return 0, []
         for name, part in self.parts.items():
             part.load_state_dict(state[name])
-        self.gen.set_state(state["generator"])
+        if self.gen is not None:
+            self.gen.set_state(state["generator"])
         return state["iteration"], state["log"]
 
-    def save(self, iteration: int, rows: list[dict]) -> None:
+    def save(self, iteration: int, rows: list[dict], **extra: Any) -> None:
         state = {name: part.state_dict() for name, part in self.parts.items()}
-        torch.save({**state, "method": self.method, "generator": self.gen.get_state(),
-                    "iteration": iteration, "log": rows}, self.path)  # fmt: skip
+        if self.gen is not None:
+            state["generator"] = self.gen.get_state()
+        torch.save({**state, **extra, "method": self.method, "iteration": iteration,
+                    "log": rows}, self.path)  # fmt: skip
 
 
 class TrainLog:

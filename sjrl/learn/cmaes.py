@@ -171,8 +171,10 @@ def evaluate_guidance(
     steps: int,
     seeds: list[int] | tuple[int, ...],
     w: np.ndarray,
+    policy=None,
 ) -> float:
-    """Mean throughput of ``planner`` (e.g. ``"causal_pibt"``) over ``seeds`` with guidance w.
+    """Mean throughput of ``planner`` (e.g. ``"causal_pibt"``) over ``seeds`` with guidance w
+    (and the agent ``policy`` proposing, if given).
 
     One heuristic table for w (no disk cache: every candidate graph is new), then per seed
     a fresh uniform-goal :class:`~sjrl.world.World` and planner seeded alike, run for
@@ -184,7 +186,7 @@ def evaluate_guidance(
     throughputs = []
     for seed in seeds:
         world = World(map_, model, agents, int(seed))
-        plan = make_planner(planner, world, table, w, int(seed))
+        plan = make_planner(planner, world, table, w, int(seed), policy)
         for _ in range(steps):
             world.step(plan.plan(world))
         throughputs.append(world.throughput)

@@ -266,9 +266,10 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
 def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, Any]:
     """SJRL: warm up the agent policy on uniform costs (``[train] warmup`` iterations, by
     default a third of ``[train] iterations``), then train both policies on shared
-    simulations: each iteration samples ``popsize`` guidance graphs, runs the agent policy
-    under each (their throughputs are the guidance network's returns), and updates the
-    agent policy on the first rollout."""
+    simulations: each iteration samples ``popsize`` guidance graphs and scores each by the
+    throughput of Causal PIBT with the current agent policy (greedy, as at inference) on
+    SERL's two scoring seeds: the guidance network's returns. The agent policy then takes
+    a PPO update on a rollout under the first sampled graph, on a fresh seed as in SARL."""
     spec = scenario.train
     model, agents, steps = scenario.model, scenario.agents.count, spec.rollout_steps
     rotates = get_model(model).rotates
@@ -284,6 +285,7 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     net = _guidance_net(scenario, map_)
     guide_opt = make_optimizer(net.parameters(), GUIDANCE_PPO)
     gen = torch.Generator().manual_seed(spec.seed)
+    score = _guidance_score(scenario, map_)
     # The default hangs on the scenario, not on --iterations, so that resuming is stable.
     warmup = max(1, spec.iterations // 3) if spec.warmup is None else spec.warmup
     state = TrainState(out, "sjrl", gen, actor=policy.actor, critic=policy.critic,
@@ -294,29 +296,28 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
         t0 = time.perf_counter()
         seed = spec.seed * 100003 + it
         if it < warmup:
-            rolls = [rollout(map_, model, agents, steps, seed, policy, uniform_h, distance,
-                             uniform_w, gen)]  # fmt: skip
+            roll = rollout(map_, model, agents, steps, seed, policy, uniform_h, distance,
+                           uniform_w, gen)  # fmt: skip
             guide_metrics: dict[str, float] = {}
         else:
             samples = [
                 net.sample(features, map_, gen, return_raw=True) for _ in range(spec.popsize)
             ]
-            rolls = [
-                rollout(map_, model, agents, steps, seed, policy,
-                        HeuristicTable(map_, w, rotations=rotates), distance, w, gen)
-                for w, _ in samples
-            ]  # fmt: skip
-            returns = torch.tensor([r.throughput for r in rolls], dtype=torch.float32)
+            returns = torch.tensor([score(w, policy=policy) for w, _ in samples])
             x = torch.stack([raw for _, raw in samples])
             guide_metrics = {
                 f"guidance/{k}": v
                 for k, v in guidance_update(net, guide_opt, features, map_, x, returns, gen).items()
             }
-        agent_metrics = agent_update(policy, agent_opt, rolls[0], config, gen)
+            guide_metrics["guidance/charts/throughput"] = float(returns.mean())
+            w = samples[0][0]
+            heuristic = HeuristicTable(map_, w, rotations=rotates)
+            roll = rollout(map_, model, agents, steps, seed, policy, heuristic, distance, w, gen)
+        agent_metrics = agent_update(policy, agent_opt, roll, config, gen)
         row = {
             "iteration": it + 1,
             "charts/phase": "warmup" if it < warmup else "joint",
-            "charts/throughput": float(np.mean([r.throughput for r in rolls])),
+            "charts/throughput": roll.throughput,
             "charts/iteration_s": time.perf_counter() - t0,
             **agent_metrics,
             **guide_metrics,

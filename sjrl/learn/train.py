@@ -269,7 +269,8 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     simulations: each iteration samples ``popsize`` guidance graphs and scores each by the
     throughput of Causal PIBT with the current agent policy (greedy, as at inference) on
     SERL's two scoring seeds: the guidance network's returns. The agent policy then takes
-    a PPO update on a rollout under the first sampled graph, on a fresh seed as in SARL."""
+    a PPO update on a rollout under the guidance network's mean graph (the one it is
+    deployed with), on a fresh seed as in SARL."""
     spec = scenario.train
     model, agents, steps = scenario.model, scenario.agents.count, spec.rollout_steps
     rotates = get_model(model).rotates
@@ -310,7 +311,7 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
                 for k, v in guidance_update(net, guide_opt, features, map_, x, returns, gen).items()
             }
             guide_metrics["guidance/charts/throughput"] = float(returns.mean())
-            w = samples[0][0]
+            w = net.mean_costs(features, map_)  # the graph the agent is deployed with
             heuristic = HeuristicTable(map_, w, rotations=rotates)
             roll = rollout(map_, model, agents, steps, seed, policy, heuristic, distance, w, gen)
         agent_metrics = agent_update(policy, agent_opt, roll, config, gen)

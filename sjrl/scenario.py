@@ -438,10 +438,10 @@ class TrainSpec:
 
     method: str = "sarl"
     iterations: int = 20
-    rollout_steps: int = 128  # timesteps per rollout: one PPO batch (sarl)
-    lr: float = 5e-5  # agent policy learning rate (the seed paper's)
+    rollout_steps: int = 128  # timesteps per rollout (one PPO batch) and per scoring run
+    lr: float = 5e-5  # the agent policy's learning rate (the seed paper's)
     seed: int = 0
-    popsize: int = 8  # CMA-ES population (cmaes)
+    popsize: int = 8  # guidance graphs per iteration (serl, sjrl) or generation (cmaes)
     warmup: int | None = None  # sjrl: agent warm-up iterations; None: a third of them
     shield: str = "causal_pibt"  # sarl: the planner the agent policy acts within
     workers: int = 1  # serl, cmaes: processes that score the sampled guidance graphs

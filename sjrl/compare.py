@@ -106,8 +106,10 @@ def run_compare(
     """Run every variant (in ``jobs`` processes) and return the comparison document."""
     show = progress and sys.stderr.isatty()
     if jobs > 1:
-        method = "fork" if sys.platform.startswith("linux") else None
-        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context(method)) as pool:
+        from sjrl.runner import START_METHOD
+
+        context = multiprocessing.get_context(START_METHOD)
+        with ProcessPoolExecutor(jobs, mp_context=context) as pool:
             results = list(_progress(pool.map(_run_variant, sweep), len(sweep), show))
     else:
         results = list(_progress(map(_run_variant, sweep), len(sweep), show))

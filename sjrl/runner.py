@@ -43,7 +43,7 @@ SEED_FIGURES = ("throughput", "finished", "planner_ms_per_step", "wait_fraction"
 # no threads when the pool starts (ProcessPoolExecutor forks all workers at the first
 # submit, and the progress bar is created after that). Elsewhere (macOS system
 # frameworks are not fork-safe) the platform's default is used.
-_START_METHOD = "fork" if sys.platform.startswith("linux") else None
+START_METHOD = "fork" if sys.platform.startswith("linux") else None
 
 
 def cache_dir() -> Path | None:
@@ -268,7 +268,7 @@ def _run_sequential(scenario, seeds, keep, setup, show) -> list[dict[str, Any]]:
 
 
 def _run_parallel(scenario, seeds, keep, jobs, show) -> list[dict[str, Any]]:
-    context = multiprocessing.get_context(_START_METHOD)
+    context = multiprocessing.get_context(START_METHOD)
     with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
         futures = [
             pool.submit(_run_seed_job, scenario, seed, keep_trace)

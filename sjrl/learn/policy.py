@@ -130,6 +130,11 @@ SHIELD_PLANNERS = {"causal_pibt": LearnedCausalPIBT, "nvcs": LearnedNVCS, "nacs"
 """The planner class of each ``[train] shield`` (sjrl.scenario.SHIELDS)."""
 
 
+def policy_class(shield: str) -> type[AgentPolicy]:
+    """The policy trained within ``shield``: actions for nacs, vertices otherwise."""
+    return ActionPolicy if shield == "nacs" else AgentPolicy
+
+
 def learned_planner(name: str, world, heuristic, guidance, seed=0, policy=None) -> Planner:
     """The planner ``name`` (a learned one runs within Causal PIBT, nvcs and nacs within
     themselves) with ``policy`` proposing; ValueError where the policy's kind of

@@ -37,7 +37,7 @@ from sjrl.learn import checkpoint as ckpt
 from sjrl.learn.cmaes import evaluate_guidance, optimise_guidance
 from sjrl.learn.networks import GuidanceNet, as_tensors, valid_edges
 from sjrl.learn.obs import OBS_LAYOUT, neighbours
-from sjrl.learn.policy import SHIELD_PLANNERS, ActionPolicy, AgentPolicy, LearnedCausalPIBT
+from sjrl.learn.policy import SHIELD_PLANNERS, AgentPolicy, LearnedCausalPIBT, policy_class
 from sjrl.learn.ppo import (
     GUIDANCE_PPO,
     PPOConfig,
@@ -47,6 +47,7 @@ from sjrl.learn.ppo import (
     ppo_update,
     shared_rewards,
 )
+from sjrl.runner import START_METHOD
 from sjrl.scenario import Scenario
 from sjrl.world import World
 
@@ -57,7 +58,7 @@ def load_trained(path: Path, map_: Map, model: str) -> tuple[np.ndarray | None, 
     c = ckpt.load(path, map_, model, OBS_LAYOUT)
     policy = None
     if c.agent_state is not None:
-        kind = ActionPolicy if c.meta.get("shield") == "nacs" else AgentPolicy
+        kind = policy_class(c.meta.get("shield", "causal_pibt"))
         actor = kind.network(**c.meta.get("actor_config", {}))
         actor.load_state_dict(c.agent_state)
         actor.eval()
@@ -229,7 +230,7 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     w = resolve("uniform", map_)
     heuristic = HeuristicTable(map_, w, rotations=rotates)
     distance = HeuristicTable(map_, None, rotations=rotates, unit_cost=True)
-    policy = ActionPolicy(map_) if spec.shield == "nacs" else AgentPolicy(map_)
+    policy = policy_class(spec.shield)(map_)
     config = PPOConfig(lr=spec.lr, rollout_steps=steps)
     optimizer = make_optimizer(list(policy.actor.parameters()) + list(policy.critic.parameters()),
                                config)  # fmt: skip
@@ -474,12 +475,12 @@ def _train_serl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
 @contextlib.contextmanager
 def _scoring_map(workers: int) -> Iterator[Callable]:
     """``map`` for scoring guidance graphs: the builtin one, or a pool of ``workers``
-    processes (forked, as sjrl run's: scoring runs only numpy and numba planners). The
+    processes (started as sjrl run's; scoring runs only numpy and numba planners). The
     scores do not depend on the count."""
     if workers == 1:
         yield map
         return
-    context = multiprocessing.get_context("fork" if sys.platform.startswith("linux") else None)
+    context = multiprocessing.get_context(START_METHOD)
     with ProcessPoolExecutor(workers, mp_context=context) as pool:
         yield pool.map
 

@@ -214,16 +214,22 @@ def test_huge_lr_triggers_the_kl_early_stop():
     assert not metrics["losses/approx_kl"] <= 0.02
 
 
-def test_invalid_rows_are_never_used():
-    policy, critic, batch, forward = agent_problem()
-    batch["valid"] = torch.arange(256) % 2 == 0
-    batch["logp_old"][~batch["valid"]] = float("nan")  # would poison any loss it entered
+def spied(forward):
+    """(the list of every minibatch's row index, forward recording into it)."""
     seen = []
 
     def spying_forward(mb):
         seen.append(mb["index"])
         return forward(mb)
 
+    return seen, spying_forward
+
+
+def test_invalid_rows_are_never_used():
+    policy, critic, batch, forward = agent_problem()
+    batch["valid"] = torch.arange(256) % 2 == 0
+    batch["logp_old"][~batch["valid"]] = float("nan")  # would poison any loss it entered
+    seen, spying_forward = spied(forward)
     config = PPOConfig(lr=1e-3, target_kl=None, epochs=2, num_minibatches=3)
     optimizer = make_optimizer([*policy.parameters(), *critic.parameters()], config)
     metrics = ppo_update(policy, critic, optimizer, batch, config, spying_forward)
@@ -235,12 +241,7 @@ def test_invalid_rows_are_never_used():
 def test_grouped_minibatches_hold_whole_groups():
     policy, critic, batch, forward = agent_problem()
     batch["group"] = torch.arange(256) // 16  # 16 "timesteps" of 16 agents
-    seen = []
-
-    def spying_forward(mb):
-        seen.append(mb["index"])
-        return forward(mb)
-
+    seen, spying_forward = spied(forward)
     config = PPOConfig(lr=1e-3, target_kl=None, epochs=2, num_minibatches=4)
     optimizer = make_optimizer([*policy.parameters(), *critic.parameters()], config)
     ppo_update(policy, critic, optimizer, batch, config, spying_forward,

@@ -261,15 +261,13 @@ def learning_suite(args) -> list[dict]:
     ]
     train_map = grid.generate("warehouse:rows=2,cols=4")
     w = resolve("uniform", train_map)
-    heuristic = HeuristicTable(train_map, w, rotations=True)
-    distance = HeuristicTable(train_map, None, rotations=True, unit_cost=True)
     policy = AgentPolicy(train_map)
     gen = torch.Generator().manual_seed(0)
-    roll = rollout(train_map, "r2", 32, 64, 0, policy, heuristic, distance, w, gen)
+    roll = rollout(train_map, "r2", 32, 64, 0, policy, w, gen)
     config = PPOConfig(lr=1e-3, rollout_steps=64)
     optimizer = make_optimizer([*policy.actor.parameters(), *policy.critic.parameters()], config)
     t0 = time.perf_counter()
-    agent_update(policy, optimizer, roll, config, gen)
+    agent_update(policy, optimizer, [roll], config, gen)
     rows.append(
         {
             "case": "sjrl train rollout + PPO update",

@@ -97,8 +97,8 @@ TABLES: dict[str, tuple[str, ...]] = {
     "disturbance": ("level", *DISTURBANCE_NUMBERS),
     "output": ("trace", "json", "heatmap", "poses", "record"),
     "train": (
-        "method", "iterations", "rollout_steps", "lr", "seed", "popsize", "warmup", "shield",
-        "workers", "out",
+        "method", "iterations", "rollout_steps", "rollouts", "lr", "seed", "popsize", "warmup",
+        "shield", "workers", "out",
     ),  # fmt: skip
 }
 # Tables and keys that later issues will add; naming them gets "not supported yet"
@@ -438,13 +438,14 @@ class TrainSpec:
 
     method: str = "sarl"
     iterations: int = 20
-    rollout_steps: int = 128  # timesteps per rollout (one PPO batch) and per scoring run
+    rollout_steps: int = 128  # timesteps per rollout and per scoring run
+    rollouts: int = 1  # sarl, sjrl: rollouts (each its own seed) per agent PPO batch
     lr: float = 5e-5  # the agent policy's learning rate (the seed paper's)
     seed: int = 0
     popsize: int = 8  # guidance graphs per iteration (serl, sjrl) or generation (cmaes)
     warmup: int | None = None  # sjrl: agent warm-up iterations; None: a third of them
     shield: str = "causal_pibt"  # sarl: the planner the agent policy acts within
-    workers: int = 1  # serl, cmaes: processes that score the sampled guidance graphs
+    workers: int = 1  # processes for an iteration's rollouts and scoring runs
     out: Path | None = None  # checkpoint path stem; default models/policies/SCENARIO-METHOD
 
     def __post_init__(self) -> None:
@@ -456,7 +457,7 @@ class TrainSpec:
                 table="train",
                 key="shield",
             )
-        for key in ("iterations", "rollout_steps", "popsize", "workers"):
+        for key in ("iterations", "rollout_steps", "rollouts", "popsize", "workers"):
             _positive_int(getattr(self, key), "train", key)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ScenarioError(
@@ -681,6 +682,7 @@ class Scenario:
                 "method": self.train.method,
                 "iterations": self.train.iterations,
                 "rollout_steps": self.train.rollout_steps,
+                "rollouts": self.train.rollouts,
                 "lr": self.train.lr,
                 "seed": self.train.seed,
                 "popsize": self.train.popsize,
@@ -832,6 +834,7 @@ def _parse(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenar
         method=_string(t.get("method", "sarl"), "train", "method"),
         iterations=t.get("iterations", 20),
         rollout_steps=t.get("rollout_steps", 128),
+        rollouts=t.get("rollouts", 1),
         lr=t.get("lr", 5e-5),
         seed=t.get("seed", 0),
         popsize=t.get("popsize", 8),

@@ -266,14 +266,30 @@ def test_sarl_within_a_naive_shield_runs_in_that_shield_only(tmp_path, capsys, s
             assert "policy proposes actions, planner sarl takes vertices" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("method", ["serl", "cmaes"])
-def test_scoring_workers_do_not_change_the_training(tmp_path, method):
-    path = write(tmp_path, method)
+@pytest.mark.parametrize("method", ["serl", "cmaes", "sarl", "sjrl"])
+def test_workers_do_not_change_the_training(tmp_path, method):
+    path = tmp_path / "t.toml"
+    several = SCENARIO.format(method=method) + "rollouts = 2\nwarmup = 1\n"
+    path.write_text(several)
     one = train(load_scenario(path), tmp_path / "one", progress=False)
-    path.write_text(SCENARIO.format(method=method) + "workers = 2\n")
+    path.write_text(several + "workers = 2\n")
     two = train(load_scenario(path), tmp_path / "two", progress=False)
-    figure = "best" if method == "cmaes" else "charts/throughput"
-    assert [r[figure] for r in one["log"]] == [r[figure] for r in two["log"]]
+    figures = ["best"] if method == "cmaes" else ["charts/throughput"]
+    if method in ("sarl", "sjrl"):
+        figures.append("losses/policy")
+    for figure in figures:
+        assert [r[figure] for r in one["log"]] == [r[figure] for r in two["log"]]
+
+
+def test_several_rollouts_make_one_batch(tmp_path):
+    path = tmp_path / "t.toml"
+    single = SCENARIO.format(method="sarl").replace("iterations = 2", "iterations = 1")
+    path.write_text(single)
+    one = train(load_scenario(path), tmp_path / "one", progress=False)["log"][0]
+    path.write_text(single + "rollouts = 3\n")
+    three = train(load_scenario(path), tmp_path / "three", progress=False)["log"][0]
+    # Three worlds' decisions (seeds 0, 1, 2) in one PPO batch.
+    assert three["charts/decisions"] > 2 * one["charts/decisions"]
 
 
 def test_cmaes_resume_continues_exactly_where_it_stopped(tmp_path):

@@ -88,12 +88,12 @@ class Rollout:
 
 def rollout(
     map_: Map, model: str, agents: int, steps: int, seed: int, policy: AgentPolicy,
-    heuristic: HeuristicTable, distance: HeuristicTable, w: np.ndarray, gen: torch.Generator,
-    shield: str = "causal_pibt",
+    w: np.ndarray, gen: torch.Generator, shield: str = "causal_pibt",
 ) -> Rollout:  # fmt: skip
-    """Run ``shield`` (Causal PIBT, or a naive shield) with the sampling policy for
-    ``steps`` timesteps, recording all."""
+    """Run ``shield`` (Causal PIBT, or a naive shield) under guidance ``w`` with the
+    sampling policy for ``steps`` timesteps, recording all."""
     start = time.perf_counter()
+    heuristic, distance = rollout_tables(map_, model, w)
     world = World(map_, model, agents, seed=seed)
     planner = SHIELD_PLANNERS[shield](world, heuristic, w, seed)
     v, choices = policy.builder.view, policy.actor.config["outputs"]
@@ -137,6 +137,48 @@ def rollout(
                    decision, rewards, last, world.throughput, seconds)  # fmt: skip
 
 
+_TABLES: dict[tuple, HeuristicTable] = {}
+
+
+def rollout_tables(map_: Map, model: str, w: np.ndarray) -> tuple[HeuristicTable, HeuristicTable]:
+    """(heuristic under ``w``, unit-cost distance of the rewards), kept per process: their
+    rows fill lazily, so reusing them across iterations (and a pool worker across tasks)
+    saves the searches. Only the latest guidance graph's heuristic is kept."""
+    rotates = get_model(model).rotates
+    digest = map_.digest()
+    key = (digest, model, "distance")
+    if key not in _TABLES:
+        _TABLES[key] = HeuristicTable(map_, None, rotations=rotates, unit_cost=True)
+    graph = (digest, model, np.ascontiguousarray(w).tobytes())
+    if graph not in _TABLES:
+        for stale in [k for k in _TABLES if k[2] != "distance"]:
+            del _TABLES[stale]
+        _TABLES[graph] = HeuristicTable(map_, w, rotations=rotates)
+    return _TABLES[graph], _TABLES[key]
+
+
+def collect(
+    map_: Map, model: str, agents: int, steps: int, seeds: list[int], policy: AgentPolicy,
+    w: np.ndarray, gen: torch.Generator, shield: str = "causal_pibt", map_fn: Callable = map,
+) -> tuple[list[Rollout], float]:  # fmt: skip
+    """One rollout per seed and the wall time they took. A single rollout samples from the
+    run's generator ``gen`` here; several each sample from a generator of their own seed,
+    so they can run in ``map_fn``'s processes and do not depend on how many there are."""
+    start = time.perf_counter()
+    if len(seeds) == 1:
+        rolls = [rollout(map_, model, agents, steps, seeds[0], policy, w, gen, shield)]
+    else:
+        job = functools.partial(_seeded_rollout, map_, model, agents, steps, policy, w, shield)
+        rolls = list(map_fn(job, seeds))
+    return rolls, time.perf_counter() - start
+
+
+def _seeded_rollout(map_, model, agents, steps, policy, w, shield, seed) -> Rollout:
+    torch.set_num_threads(1)  # also in a pool's worker
+    gen = torch.Generator().manual_seed(seed)
+    return rollout(map_, model, agents, steps, seed, policy, w, gen, shield)
+
+
 def _pad_neighbours(index: list[np.ndarray], valid: list[np.ndarray]) -> tuple[np.ndarray, ...]:
     k = max(1, max(i.shape[1] for i in index))
     n = index[0].shape[0]
@@ -148,30 +190,38 @@ def _pad_neighbours(index: list[np.ndarray], valid: list[np.ndarray]) -> tuple[n
     return out_i, out_v
 
 
-def agent_update(policy: AgentPolicy, optimizer, roll: Rollout, config: PPOConfig, gen):
-    """PPO on one rollout; minibatches are rows (agent-timesteps), forward by timestep."""
-    steps, n = roll.actions.shape
-    adv, ret = decision_gae(roll.rewards, roll.values, roll.decision, roll.last_values,
-                            config.gamma, config.gae_lambda)  # fmt: skip
-    nbr_i, nbr_v = _pad_neighbours(roll.nbr_index, roll.nbr_valid)
-    obs = torch.from_numpy(roll.obs)
-    cand = torch.from_numpy(roll.cand)
-    mask = torch.from_numpy(roll.mask)
-    prior = torch.from_numpy(roll.prior)
+def agent_update(policy: AgentPolicy, optimizer, rolls: list[Rollout], config: PPOConfig, gen):
+    """PPO on the rollouts (each with its own advantages, then stacked along time);
+    minibatches are rows (agent-timesteps), forward by timestep."""
+    gae = [decision_gae(r.rewards, r.values, r.decision, r.last_values, config.gamma,
+                        config.gae_lambda) for r in rolls]  # fmt: skip
+
+    def stack(name):
+        return np.concatenate([getattr(r, name) for r in rolls])
+
+    actions = stack("actions")
+    steps, n = actions.shape
+    nbr_i, nbr_v = _pad_neighbours(
+        [i for r in rolls for i in r.nbr_index], [v for r in rolls for v in r.nbr_valid]
+    )
+    obs = torch.from_numpy(stack("obs"))
+    cand = torch.from_numpy(stack("cand"))
+    mask = torch.from_numpy(stack("mask"))
+    prior = torch.from_numpy(stack("prior"))
     choices = mask.shape[2]
     nbr_i, nbr_v = torch.from_numpy(nbr_i), torch.from_numpy(nbr_v)
 
     def flat(x):
-        return torch.as_tensor(np.asarray(x)).reshape(steps * n, *np.asarray(x).shape[2:])
+        return torch.as_tensor(x).reshape(steps * n, *x.shape[2:])
 
     batch = {
-        "actions": flat(roll.actions),
-        "logp_old": flat(roll.logp),
-        "advantages": flat(adv).float(),
-        "returns": flat(ret).float(),
-        "values": flat(roll.values),
-        "masks": flat(roll.mask),
-        "valid": flat(roll.decision),
+        "actions": flat(actions),
+        "logp_old": flat(stack("logp")),
+        "advantages": flat(np.concatenate([adv for adv, _ in gae])).float(),
+        "returns": flat(np.concatenate([ret for _, ret in gae])).float(),
+        "values": flat(stack("values")),
+        "masks": flat(mask),
+        "valid": flat(stack("decision")),
         "group": torch.arange(steps).repeat_interleave(n),  # minibatches of whole timesteps
     }
 
@@ -226,10 +276,7 @@ def _meta(scenario: Scenario, map_: Map, method: str, extra: dict) -> dict[str, 
 def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, Any]:
     spec = scenario.train
     model, agents, steps = scenario.model, scenario.agents.count, spec.rollout_steps
-    rotates = get_model(model).rotates
     w = resolve("uniform", map_)
-    heuristic = HeuristicTable(map_, w, rotations=rotates)
-    distance = HeuristicTable(map_, None, rotations=rotates, unit_cost=True)
     policy = policy_class(spec.shield)(map_)
     config = PPOConfig(lr=spec.lr, rollout_steps=steps)
     optimizer = make_optimizer(list(policy.actor.parameters()) + list(policy.critic.parameters()),
@@ -239,21 +286,22 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
                        optimizer=optimizer)  # fmt: skip
     start_it, rows = state.restore() if resume else (0, [])
     log = TrainLog(out, iterations, progress, rows)
-    for it in range(start_it, iterations):
-        roll = rollout(map_, model, agents, steps, spec.seed * 100003 + it, policy, heuristic,
-                       distance, w, gen, spec.shield)  # fmt: skip
-        t0 = time.perf_counter()
-        metrics = agent_update(policy, optimizer, roll, config, gen)
-        row = {
-            "iteration": it + 1,
-            "charts/throughput": roll.throughput,
-            "charts/decisions": int(roll.decision.sum()),
-            "charts/agent_steps_per_s": agents * steps / roll.seconds,
-            "charts/update_s": time.perf_counter() - t0,
-            **metrics,
-        }
-        log.add(row)
-        state.save(it + 1, log.rows)
+    with _process_map(spec.workers) as map_fn:
+        for it in range(start_it, iterations):
+            rolls, seconds = collect(map_, model, agents, steps, _rollout_seeds(spec, it), policy,
+                                     w, gen, spec.shield, map_fn)  # fmt: skip
+            t0 = time.perf_counter()
+            metrics = agent_update(policy, optimizer, rolls, config, gen)
+            row = {
+                "iteration": it + 1,
+                "charts/throughput": float(np.mean([r.throughput for r in rolls])),
+                "charts/decisions": int(sum(r.decision.sum() for r in rolls)),
+                "charts/agent_steps_per_s": len(rolls) * agents * steps / seconds,
+                "charts/update_s": time.perf_counter() - t0,
+                **metrics,
+            }
+            log.add(row)
+            state.save(it + 1, log.rows)
     log.close()
     final = log.rows[-1] if log.rows else {}
     meta = _meta(scenario, map_, "sarl", {
@@ -274,10 +322,7 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     deployed with), on a fresh seed as in SARL."""
     spec = scenario.train
     model, agents, steps = scenario.model, scenario.agents.count, spec.rollout_steps
-    rotates = get_model(model).rotates
     uniform_w = resolve("uniform", map_)
-    uniform_h = HeuristicTable(map_, uniform_w, rotations=rotates)
-    distance = HeuristicTable(map_, None, rotations=rotates, unit_cost=True)
     policy = AgentPolicy(map_)
     config = PPOConfig(lr=spec.lr, rollout_steps=steps)
     agent_opt = make_optimizer(
@@ -294,38 +339,35 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
                        agent_optimizer=agent_opt, guidance=net, guidance_optimizer=guide_opt)
     start_it, rows = state.restore() if resume else (0, [])
     log = TrainLog(out, iterations, progress, rows)
-    for it in range(start_it, iterations):
-        t0 = time.perf_counter()
-        seed = spec.seed * 100003 + it
-        if it < warmup:
-            roll = rollout(map_, model, agents, steps, seed, policy, uniform_h, distance,
-                           uniform_w, gen)  # fmt: skip
+    with _process_map(spec.workers) as map_fn:
+        for it in range(start_it, iterations):
+            t0 = time.perf_counter()
+            w = uniform_w
             guide_metrics: dict[str, float] = {}
-        else:
-            samples = [
-                net.sample(features, map_, gen, return_raw=True) for _ in range(spec.popsize)
-            ]
-            returns = torch.tensor([score(w, policy=policy) for w, _ in samples])
-            x = torch.stack([raw for _, raw in samples])
-            guide_metrics = {
-                f"guidance/{k}": v
-                for k, v in guidance_update(net, guide_opt, features, map_, x, returns, gen).items()
+            if it >= warmup:
+                samples = [
+                    net.sample(features, map_, gen, return_raw=True) for _ in range(spec.popsize)
+                ]
+                scores = map_fn(functools.partial(score, policy=policy), [w for w, _ in samples])
+                returns = torch.tensor(list(scores), dtype=torch.float32)
+                x = torch.stack([raw for _, raw in samples])
+                update = guidance_update(net, guide_opt, features, map_, x, returns, gen)
+                guide_metrics = {f"guidance/{k}": v for k, v in update.items()}
+                guide_metrics["guidance/charts/throughput"] = float(returns.mean())
+                w = net.mean_costs(features, map_)  # the graph the agent is deployed with
+            rolls, _ = collect(map_, model, agents, steps, _rollout_seeds(spec, it), policy, w,
+                               gen, map_fn=map_fn)  # fmt: skip
+            agent_metrics = agent_update(policy, agent_opt, rolls, config, gen)
+            row = {
+                "iteration": it + 1,
+                "charts/phase": "warmup" if it < warmup else "joint",
+                "charts/throughput": float(np.mean([r.throughput for r in rolls])),
+                "charts/iteration_s": time.perf_counter() - t0,
+                **agent_metrics,
+                **guide_metrics,
             }
-            guide_metrics["guidance/charts/throughput"] = float(returns.mean())
-            w = net.mean_costs(features, map_)  # the graph the agent is deployed with
-            heuristic = HeuristicTable(map_, w, rotations=rotates)
-            roll = rollout(map_, model, agents, steps, seed, policy, heuristic, distance, w, gen)
-        agent_metrics = agent_update(policy, agent_opt, roll, config, gen)
-        row = {
-            "iteration": it + 1,
-            "charts/phase": "warmup" if it < warmup else "joint",
-            "charts/throughput": roll.throughput,
-            "charts/iteration_s": time.perf_counter() - t0,
-            **agent_metrics,
-            **guide_metrics,
-        }
-        log.add(row)
-        state.save(it + 1, log.rows)
+            log.add(row)
+            state.save(it + 1, log.rows)
     log.close()
     meta = _meta(scenario, map_, "sjrl", {
         "actor_config": policy.actor.config, "shield": "causal_pibt", "ppo": config.to_dict(),
@@ -354,7 +396,7 @@ def _train_cmaes(scenario, map_, out, iterations, resume, progress) -> dict[str,
     def save(run: dict[str, Any]) -> None:
         state.save(run["history"][-1]["iteration"], run["history"], run=run)
 
-    with _scoring_map(spec.workers) as map_fn:
+    with _process_map(spec.workers) as map_fn:
         best, history = optimise_guidance(
             map_, evaluate, iterations, popsize=spec.popsize, seed=spec.seed, x0=x0,
             progress=lambda entry: log.add(entry, "best"), map_fn=map_fn,
@@ -445,7 +487,7 @@ def _train_serl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     state = TrainState(out, "serl", gen, guidance=net, optimizer=optimizer)
     start_it, rows = state.restore() if resume else (0, [])
     log = TrainLog(out, iterations, progress, rows)
-    with _scoring_map(spec.workers) as map_fn:
+    with _process_map(spec.workers) as map_fn:
         for it in range(start_it, iterations):
             t0 = time.perf_counter()
             samples = [
@@ -472,11 +514,17 @@ def _train_serl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     return {"method": "serl", "out": str(out), "log": log.rows}
 
 
+def _rollout_seeds(spec, it: int) -> list[int]:
+    """The world seeds of iteration ``it``'s ``[train] rollouts`` rollouts."""
+    first = spec.seed * 100003 + it * spec.rollouts
+    return list(range(first, first + spec.rollouts))
+
+
 @contextlib.contextmanager
-def _scoring_map(workers: int) -> Iterator[Callable]:
-    """``map`` for scoring guidance graphs: the builtin one, or a pool of ``workers``
-    processes (started as sjrl run's; scoring runs only numpy and numba planners). The
-    scores do not depend on the count."""
+def _process_map(workers: int) -> Iterator[Callable]:
+    """``map`` for an iteration's rollouts and scoring runs: the builtin one, or a pool of
+    ``workers`` processes (started as sjrl run's; every task carries what it needs, the
+    agent policy included, and runs on one thread). Results do not depend on the count."""
     if workers == 1:
         yield map
         return

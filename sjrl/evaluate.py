@@ -4,13 +4,16 @@ For every method (``norl`` = causal_pibt, and the learned planners whose checkpo
 this map and model is found) and every agent count, the scenario runs over its seeds; the
 result is a table (mean ± std), a JSON document, a PNG of throughput against agents with
 standard deviations, and per method the wait heatmap and mean pairwise distance (MPD) at
-the scenario's own agent count.
+the scenario's own agent count. Every method runs the same seeds (the same worlds and
+tasks), so each learned method's gain over NORL is also given paired: the mean and
+standard error of its per-seed differences, far less noisy than two means apart.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -92,6 +95,11 @@ def run_eval(
                     planner=method,
                 )
                 point["heatmap"] = str(path)
+    if "norl" in curves:
+        for method, points in curves.items():
+            if method != "norl":
+                for point, base in zip(points, curves["norl"], strict=True):
+                    point["gain_over_norl"] = paired_gain(point, base)
     return {
         "scenario": scenario.name,
         "map": scenario.map.spec(),
@@ -102,6 +110,18 @@ def run_eval(
         "skipped_agents": [n for n in agent_counts if n > free],
         "curves": curves,
     }
+
+
+def paired_gain(point: dict[str, Any], base: dict[str, Any]) -> dict[str, float]:
+    """``{mean, sem}`` of the per-seed throughput differences ``point - base`` (same seeds);
+    ``sem`` is None for a single seed."""
+    diffs = [a - b for a, b in zip(point["throughput"]["per_seed"],
+                                   base["throughput"]["per_seed"], strict=True)]  # fmt: skip
+    mean = sum(diffs) / len(diffs)
+    if len(diffs) < 2:
+        return {"mean": mean, "sem": None}
+    var = sum((d - mean) ** 2 for d in diffs) / (len(diffs) - 1)
+    return {"mean": mean, "sem": math.sqrt(var / len(diffs))}
 
 
 def format_table(document: dict[str, Any]) -> str:
@@ -120,7 +140,18 @@ def format_table(document: dict[str, Any]) -> str:
     mpd = ", ".join(
         f"{m} {document['curves'][m][-1]['mpd']['mean']:.2f}" for m in methods if counts
     )
-    return "\n".join(lines + [f"MPD at {counts[-1] if counts else '-'} agents: {mpd}"])
+    lines.append(f"MPD at {counts[-1] if counts else '-'} agents: {mpd}")
+    learned = [m for m in methods if counts and "gain_over_norl" in document["curves"][m][0]]
+    if learned:
+        lines.append("paired gain over norl (mean ± s.e.m. of the per-seed differences):")
+        for i, n in enumerate(counts):
+            gains = (document["curves"][m][i]["gain_over_norl"] for m in learned)
+            cells = ", ".join(
+                f"{m} {g['mean']:+.3f}" + ("" if g["sem"] is None else f" ± {g['sem']:.3f}")
+                for m, g in zip(learned, gains, strict=True)
+            )
+            lines.append(f"  {n} agents: {cells}")
+    return "\n".join(lines)
 
 
 def plot(document: dict[str, Any], path: str | Path) -> Path:

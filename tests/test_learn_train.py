@@ -160,6 +160,26 @@ def test_eval_curve_finds_checkpoints_by_map_and_model(sarl, capsys, tmp_path):
     assert "serl" in document["skipped_methods"]
     assert png.read_bytes()[:4] == b"\x89PNG"
     assert sorted(p.name for p in maps.glob("*.png")) == ["t-norl-6.png", "t-sarl-6.png"]
+    gain = document["curves"]["sarl"][0]["gain_over_norl"]
+    sarl_t, norl_t = (document["curves"][m][0]["throughput"]["mean"] for m in ("sarl", "norl"))
+    assert gain == {"mean": pytest.approx(sarl_t - norl_t), "sem": None}  # one seed
+    assert "gain_over_norl" not in document["curves"]["norl"][0]
+
+
+def test_paired_gain_is_the_mean_and_standard_error_of_per_seed_differences():
+    from sjrl.evaluate import format_table, paired_gain
+
+    def point(*per_seed):
+        throughput = {"mean": np.mean(per_seed), "std": np.std(per_seed), "per_seed": per_seed}
+        return {"agents": 8, "throughput": throughput, "mpd": {"mean": 1.0}}
+
+    # Differences 0.1, 0.3, 0.2: mean 0.2, sample std 0.1, s.e.m. 0.1 / sqrt(3).
+    base, better = point(1.0, 2.0, 1.5), point(1.1, 2.3, 1.7)
+    gain = paired_gain(better, base)
+    assert gain["mean"] == pytest.approx(0.2) and gain["sem"] == pytest.approx(0.1 / np.sqrt(3))
+    better["gain_over_norl"] = gain
+    table = format_table({"curves": {"norl": [base], "serl": [better]}})
+    assert "8 agents: serl +0.200 ± 0.058" in table
 
 
 def test_eval_errors(sarl, capsys, tmp_path):

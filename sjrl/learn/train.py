@@ -137,24 +137,23 @@ def rollout(
                    decision, rewards, last, world.throughput, seconds)  # fmt: skip
 
 
-_TABLES: dict[tuple, HeuristicTable] = {}
+_DISTANCES: dict[tuple, HeuristicTable] = {}
+_HEURISTICS: dict[tuple, HeuristicTable] = {}  # the latest guidance graph's only
 
 
 def rollout_tables(map_: Map, model: str, w: np.ndarray) -> tuple[HeuristicTable, HeuristicTable]:
     """(heuristic under ``w``, unit-cost distance of the rewards), kept per process: their
     rows fill lazily, so reusing them across iterations (and a pool worker across tasks)
-    saves the searches. Only the latest guidance graph's heuristic is kept."""
+    saves the searches."""
     rotates = get_model(model).rotates
-    digest = map_.digest()
-    key = (digest, model, "distance")
-    if key not in _TABLES:
-        _TABLES[key] = HeuristicTable(map_, None, rotations=rotates, unit_cost=True)
-    graph = (digest, model, np.ascontiguousarray(w).tobytes())
-    if graph not in _TABLES:
-        for stale in [k for k in _TABLES if k[2] != "distance"]:
-            del _TABLES[stale]
-        _TABLES[graph] = HeuristicTable(map_, w, rotations=rotates)
-    return _TABLES[graph], _TABLES[key]
+    key = (map_.digest(), model)
+    if key not in _DISTANCES:
+        _DISTANCES[key] = HeuristicTable(map_, None, rotations=rotates, unit_cost=True)
+    graph = (*key, np.ascontiguousarray(w).tobytes())
+    if graph not in _HEURISTICS:
+        _HEURISTICS.clear()
+        _HEURISTICS[graph] = HeuristicTable(map_, w, rotations=rotates)
+    return _HEURISTICS[graph], _DISTANCES[key]
 
 
 def collect(

@@ -4,9 +4,9 @@ For every method (``norl`` = causal_pibt, and the learned planners whose checkpo
 this map and model is found) and every agent count, the scenario runs over its seeds; the
 result is a table (mean ± std), a JSON document, a PNG of throughput against agents with
 standard deviations, and per method the wait heatmap and mean pairwise distance (MPD) at
-the scenario's own agent count. Every method runs the same seeds (the same worlds and
+the scenario's own agent count. Every method runs the same seeds (the same starts and
 tasks), so each learned method's gain over NORL is also given paired: the mean and
-standard error of its per-seed differences, far less noisy than two means apart.
+standard error of its per-seed differences, which say whether a gain is established.
 """
 
 from __future__ import annotations

@@ -231,7 +231,7 @@ def learning_suite(args) -> list[dict]:
     from sjrl.learn.networks import as_tensors
     from sjrl.learn.policy import AgentPolicy, LearnedCausalPIBT
     from sjrl.learn.ppo import PPOConfig, make_optimizer
-    from sjrl.learn.train import agent_update, rollout
+    from sjrl.learn.train import agent_update, rollout, rollout_tables
 
     torch.set_num_threads(1)  # as sjrl train; the budget is per CPU core
     torch.manual_seed(0)
@@ -263,6 +263,7 @@ def learning_suite(args) -> list[dict]:
     w = resolve("uniform", train_map)
     policy = AgentPolicy(train_map)
     gen = torch.Generator().manual_seed(0)
+    rollout_tables(train_map, "r2", w)  # built once per training run, not per rollout
     roll = rollout(train_map, "r2", 32, 64, 0, policy, w, gen)
     config = PPOConfig(lr=1e-3, rollout_steps=64)
     optimizer = make_optimizer([*policy.actor.parameters(), *policy.critic.parameters()], config)

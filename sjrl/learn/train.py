@@ -2,12 +2,13 @@
 a PPO bandit), SJRL (both, after an agent warm-up) and the CMA-ES guidance baseline, with
 CSV logs, resumable checkpoints and seeded determinism. See docs/learning.md.
 
-SARL, top to bottom (CleanRL style): each iteration runs one rollout of
-``[train] rollout_steps`` timesteps with a fresh seed; Causal PIBT is part of the
-environment and asks the policy for the FREE agents' next vertices. Rewards per agent and
-timestep: -1, plus the progress ``dist(s_t, g) - dist(s_t+1, g)`` in unit-cost timesteps
-(summed between an agent's decisions this is the progress from decision to decision), plus
-the mean reward of the agents in its 5x5 view. Advantages by decision-point GAE, then a
+SARL, top to bottom (CleanRL style): each iteration runs ``[train] rollouts`` rollouts
+(one by default) of ``[train] rollout_steps`` timesteps, each with a fresh seed and in
+``[train] workers`` processes; Causal PIBT is part of the environment and asks the policy
+for the FREE agents' next vertices. Rewards per agent and timestep: -1, plus the progress
+``dist(s_t, g) - dist(s_t+1, g)`` in unit-cost timesteps (summed between an agent's
+decisions this is the progress from decision to decision), plus the mean reward of the
+agents in its 5x5 view. Advantages by decision-point GAE, then a
 PPO update (lr, clip 0.2, GAE lambda 0.95, gamma 0.99, max grad norm 1, target KL 0.02).
 The guidance graph stays uniform (the warm-up setting of the seed paper). With
 ``[train] shield = "nvcs" | "nacs"`` a naive shield takes Causal PIBT's place (ablation).
@@ -347,7 +348,8 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
                 samples = [
                     net.sample(features, map_, gen, return_raw=True) for _ in range(spec.popsize)
                 ]
-                scores = map_fn(functools.partial(score, policy=policy), [w for w, _ in samples])
+                graphs = [graph for graph, _ in samples]
+                scores = map_fn(functools.partial(score, policy=policy), graphs)
                 returns = torch.tensor(list(scores), dtype=torch.float32)
                 x = torch.stack([raw for _, raw in samples])
                 update = guidance_update(net, guide_opt, features, map_, x, returns, gen)

@@ -317,9 +317,10 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     default a third of ``[train] iterations``), then train both policies on shared
     simulations: each iteration samples ``popsize`` guidance graphs and scores each by the
     throughput of Causal PIBT with the current agent policy (greedy, as at inference) on
-    SERL's two scoring seeds: the guidance network's returns. The agent policy then takes
-    a PPO update on a rollout under the guidance network's mean graph (the one it is
-    deployed with), on a fresh seed as in SARL."""
+    SERL's two scoring seeds (in ``[train] workers`` processes): the guidance network's
+    returns. The agent policy then takes a PPO update on ``[train] rollouts`` rollouts
+    under the guidance network's mean graph (the one it is deployed with), on fresh seeds
+    as in SARL."""
     spec = scenario.train
     model, agents, steps = scenario.model, scenario.agents.count, spec.rollout_steps
     uniform_w = resolve("uniform", map_)

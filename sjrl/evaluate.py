@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import statistics
 from pathlib import Path
 from typing import Any
 
@@ -117,11 +118,8 @@ def paired_gain(point: dict[str, Any], base: dict[str, Any]) -> dict[str, float]
     ``sem`` is None for a single seed."""
     diffs = [a - b for a, b in zip(point["throughput"]["per_seed"],
                                    base["throughput"]["per_seed"], strict=True)]  # fmt: skip
-    mean = sum(diffs) / len(diffs)
-    if len(diffs) < 2:
-        return {"mean": mean, "sem": None}
-    var = sum((d - mean) ** 2 for d in diffs) / (len(diffs) - 1)
-    return {"mean": mean, "sem": math.sqrt(var / len(diffs))}
+    sem = statistics.stdev(diffs) / math.sqrt(len(diffs)) if len(diffs) > 1 else None
+    return {"mean": statistics.fmean(diffs), "sem": sem}
 
 
 def format_table(document: dict[str, Any]) -> str:

@@ -287,6 +287,11 @@ def test_train_table(tmp_path: Path) -> None:
     assert error_of(negative) == (
         f"{negative}: [train] warmup: must be a non-negative integer, got -1"
     )
+    assert t.rollouts == 1 and t.workers == 1
+    none = write(
+        tmp_path, '[map]\ngenerator = "warehouse"\n[agents]\ncount = 8\n[train]\nrollouts = 0\n'
+    )
+    assert error_of(none).startswith(f"{none}: [train] rollouts: must be")
 
 
 def test_unknown_top_level_key(tmp_path: Path) -> None:

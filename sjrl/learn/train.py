@@ -415,7 +415,8 @@ def guidance_features(map_: Map, model: str, agents: int, steps: int, seed: int)
     frequencies (each scaled to [0, 1]) of a warm-up run of causal_pibt on uniform costs."""
     w = resolve("uniform", map_)
     world = World(map_, model, agents, seed=seed)
-    planner = LearnedCausalPIBT(world, HeuristicTable(map_, w, get_model(model).rotates), w, seed)
+    heuristic, _ = rollout_tables(map_, model, w)  # SJRL's warm-up rollouts reuse it
+    planner = LearnedCausalPIBT(world, heuristic, w, seed)
     for _ in range(steps):
         world.step(planner.plan(world))
     visits = world.occupancy.astype(np.float64)

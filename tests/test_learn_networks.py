@@ -108,6 +108,38 @@ def test_communication_reaches_neighbours_only():
     assert (after_far[2, mask[2]] - base[2, mask[2]]).abs().max() > 1e-4
 
 
+def test_communication_is_attention_over_self_and_valid_neighbours():
+    torch.manual_seed(2)
+    comm = AgentNet().body.comm[0]
+    n, dim, heads = 5, 128, comm.heads
+    h = torch.randn(n, dim)
+    index = torch.tensor([[1, 2], [0, 1], [4, 2], [3, 3], [0, 3]])  # padding: own index
+    valid = torch.tensor([[True, True], [True, False], [True, False], [False, False],
+                          [True, True]])  # fmt: skip
+    with torch.no_grad():
+        out = comm(h, index, valid)
+        q, k, v = comm.qkv(h).view(n, 3, heads, dim // heads).unbind(1)
+        for i in range(n):
+            who = [i] + [int(j) for j, ok in zip(index[i], valid[i]) if ok]
+            scores = (q[i] * k[who]).sum(-1) / math.sqrt(dim // heads)  # [1 + K_i, heads]
+            msg = (torch.softmax(scores, dim=0)[..., None] * v[who]).sum(0).reshape(dim)
+            expected = comm.norm(h[i] + comm.out(msg))
+            assert torch.allclose(out[i], expected, atol=1e-5), i
+
+
+def test_leading_dimensions_are_independent_timesteps():
+    torch.manual_seed(3)
+    actor, critic = AgentNet().eval(), CriticNet().eval()
+    steps = [random_batch(n=4, k=2, seed=s) for s in range(3)]
+    stacked = [torch.stack(parts) for parts in zip(*steps)]  # [T=3, N=4, ...]
+    with torch.no_grad():
+        logits, values = actor(*stacked), critic(*stacked)
+        assert logits.shape == (3, 4, 5) and values.shape == (3, 4)
+        for t, batch in enumerate(steps):
+            assert torch.allclose(logits[t], actor(*batch), atol=1e-5, equal_nan=True)
+            assert torch.allclose(values[t], critic(*batch), atol=1e-5)
+
+
 def test_construction_is_deterministic_under_manual_seed():
     for cls in (AgentNet, CriticNet, lambda: GuidanceNet(3)):
         torch.manual_seed(7)

@@ -2,8 +2,8 @@
 
 ``AgentNet`` (DESIGN.md section 8) runs per agent:
 
-1. a CNN over the ``[7, view, view]`` observation (3x3 convolutions 7->32, 32->64 stride 2,
-   64->64 stride 2 by default, ``widths``; then a linear layer to ``feature`` units);
+1. a CNN over the ``[7, view, view]`` observation (3x3 convolutions 7->16, 16->32 stride 2,
+   32->64 stride 2 by default, ``widths``; then a linear layer to ``feature`` units);
 2. skip connection 1: the 5 candidate features are concatenated to the CNN feature and
    mixed by a linear layer;
 3. communication: ``comm_rounds`` rounds of multi-head dot-product attention over the agent
@@ -15,6 +15,10 @@
    FW, CR, CCR, W for the NACS ablation), invalid entries set to ``-inf``. A row whose mask
    has no valid entry (cannot happen for candidates: stay is always valid) is returned
    unmasked rather than as NaN.
+
+Every input may carry leading dimensions before the agents' (``obs [T, N, 7, v, v]``,
+``nbr_index [T, N, K]``, ...): the timesteps of a training minibatch, each of whose agents
+communicate among themselves only.
 
 ``CriticNet`` is the same body with one output per agent. ``GuidanceNet`` is the
 environment policy: a 5-layer 3x3 CNN over per-cell features of a whole map giving, per
@@ -31,6 +35,7 @@ import math
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from sjrl.grid import Map
@@ -41,8 +46,10 @@ COST_MID = 0.5 * (COST_MIN + COST_MAX)  # 5.5: the cost of an unsquashed 0
 COST_HALF = 0.5 * (COST_MAX - COST_MIN)  # 4.5
 GUIDANCE_OUTPUTS = 10  # per cell: 5 means, then 5 log-variances (E, S, W, N, wait)
 _LOGVAR_MIN, _LOGVAR_MAX = -12.0, 6.0
-CONV_WIDTHS = (32, 64, 64)
-"""Output channels of the agent CNN's three 3x3 convolutions (strides 1, 2, 2)."""
+CONV_WIDTHS = (16, 32, 64)
+"""Output channels of the agent CNN's three 3x3 convolutions (strides 1, 2, 2). The
+convolutions are most of the inference time; (32, 64, 64), the earlier default, cost 1.7x
+as much per timestep (BENCHMARKS.md)."""
 
 
 def _layer(module: nn.Module, gain: float = math.sqrt(2.0)) -> nn.Module:
@@ -82,11 +89,19 @@ class Encoder(nn.Module):
         )
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(obs)
+        """``[..., channels, view, view]`` -> ``[..., feature]``."""
+        return self.net(obs.flatten(0, -4)).unflatten(0, obs.shape[:-3])
 
 
 class Communication(nn.Module):
-    """One round of masked multi-head attention over an agent and its neighbours."""
+    """One round of masked multi-head attention over an agent and its neighbours.
+
+    Dense: every agent's query meets every key of its timestep and the mask keeps itself
+    and its valid neighbours. The O(N^2) scores are one BLAS call, several times faster on
+    one core than gathering the K neighbours' keys and values per agent for the N (at most
+    the few hundred free cells of a training map) and the K (tens in an 11x11 window)
+    that occur here.
+    """
 
     def __init__(self, dim: int = 128, heads: int = 4):
         super().__init__()
@@ -98,25 +113,22 @@ class Communication(nn.Module):
         self.norm = nn.LayerNorm(dim)
 
     def forward(self, h: torch.Tensor, index: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        """``h [N, D]``, ``index [N, K]`` (int64), ``valid [N, K]`` (bool) -> ``[N, D]``."""
-        n, dim = h.shape
-        dh = dim // self.heads
-        qkv = self.qkv(h)
-        q = qkv[:, :dim].view(n, 1, self.heads, dh)
-        # Slot 0 is the agent itself; index_select is much faster than advanced indexing.
-        me = torch.arange(n, device=h.device)[:, None]
-        who = torch.cat([me, index.long()], dim=1)  # [N, 1+K]
-        kv = torch.index_select(qkv[:, dim:], 0, who.reshape(-1)).view(n, -1, 2, self.heads, dh)
-        ok = torch.cat([torch.ones_like(me, dtype=torch.bool), valid.bool()], dim=1)
-        # Broadcast products, not einsum: tiny batched matmuls are slow on one CPU core.
-        scores = (q * kv[:, :, 0]).sum(-1) / math.sqrt(dh)  # [N, 1+K, heads]
-        attn = torch.softmax(scores.masked_fill(~ok[:, :, None], float("-inf")), dim=1)
-        msg = (attn[..., None] * kv[:, :, 1]).sum(1).reshape(n, dim)
-        return self.norm(h + self.out(msg))
+        """``h [..., N, D]``, ``index [..., N, K]`` (int64), ``valid [..., N, K]`` (bool) ->
+        ``[..., N, D]``; leading dimensions are independent timesteps."""
+        n, dim = h.shape[-2:]
+        # [..., N, 3D] -> q, k, v each [..., heads, N, D / heads]
+        q, k, v = self.qkv(h).unflatten(-1, (3, self.heads, -1)).movedim(-3, 0).transpose(-3, -2)
+        me = torch.arange(n, device=h.device).expand(index.shape[:-1]).unsqueeze(-1)
+        # Invalid entries point at the agent itself, which always takes part.
+        who = torch.where(valid.bool(), index.long(), me)
+        allowed = torch.zeros(*h.shape[:-1], n, dtype=torch.bool, device=h.device)
+        allowed.scatter_(-1, torch.cat([me, who], dim=-1), True)  # [..., N, N]
+        msg = F.scaled_dot_product_attention(q, k, v, attn_mask=allowed.unsqueeze(-3))
+        return self.norm(h + self.out(msg.transpose(-3, -2).flatten(-2)))
 
 
 class AgentBody(nn.Module):
-    """CNN, skip connection 1, communication, skip connection 2: ``[N, feature + 5]``."""
+    """CNN, skip connection 1, communication, skip connection 2: ``[..., N, feature + 5]``."""
 
     def __init__(
         self,
@@ -140,10 +152,10 @@ class AgentBody(nn.Module):
         nbr_index: torch.Tensor,
         nbr_valid: torch.Tensor,
     ) -> torch.Tensor:
-        h = self.skip1(torch.cat([self.encoder(obs), cand], dim=1))
+        h = self.skip1(torch.cat([self.encoder(obs), cand], dim=-1))
         for layer in self.comm:
             h = layer(h, nbr_index, nbr_valid)
-        return torch.cat([h, cand], dim=1)
+        return torch.cat([h, cand], dim=-1)
 
 
 class AgentNet(nn.Module):

@@ -208,7 +208,6 @@ def agent_update(policy: AgentPolicy, optimizer, rolls: list[Rollout], config: P
     cand = torch.from_numpy(stack("cand"))
     mask = torch.from_numpy(stack("mask"))
     prior = torch.from_numpy(stack("prior"))
-    choices = mask.shape[2]
     nbr_i, nbr_v = torch.from_numpy(nbr_i), torch.from_numpy(nbr_v)
 
     def flat(x):
@@ -229,13 +228,9 @@ def agent_update(policy: AgentPolicy, optimizer, rolls: list[Rollout], config: P
         # Communication needs every agent of a timestep: run whole timesteps, pick rows.
         rows = mb["index"]
         ts = torch.unique(rows // n)
-        k = nbr_i.shape[2]
-        offset = (torch.arange(ts.numel()) * n).view(-1, 1, 1)
-        index = (nbr_i[ts] + offset).reshape(-1, k)
-        args = (obs[ts].reshape(-1, *obs.shape[2:]), cand[ts].reshape(-1, 5), index,
-                nbr_v[ts].reshape(-1, k), mask[ts].reshape(-1, choices))  # fmt: skip
-        logits = policy.logits(*args, prior[ts].reshape(-1, choices))
-        value = policy.critic(*args)
+        args = (obs[ts], cand[ts], nbr_i[ts], nbr_v[ts], mask[ts])
+        logits = policy.logits(*args, prior[ts]).flatten(0, 1)
+        value = policy.critic(*args).flatten()
         local = torch.searchsorted(ts, rows // n) * n + rows % n
         return logits[local], value[local]
 

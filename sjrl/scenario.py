@@ -97,8 +97,8 @@ TABLES: dict[str, tuple[str, ...]] = {
     "disturbance": ("level", *DISTURBANCE_NUMBERS),
     "output": ("trace", "json", "heatmap", "poses", "record"),
     "train": (
-        "method", "iterations", "rollout_steps", "rollouts", "lr", "seed", "popsize", "warmup",
-        "shield", "workers", "out",
+        "method", "iterations", "rollout_steps", "rollouts", "lr", "seed", "popsize",
+        "scoring_seeds", "warmup", "shield", "workers", "out",
     ),  # fmt: skip
 }
 # Tables and keys that later issues will add; naming them gets "not supported yet"
@@ -443,6 +443,7 @@ class TrainSpec:
     lr: float = 5e-5  # the agent policy's learning rate (the seed paper's)
     seed: int = 0
     popsize: int = 8  # guidance graphs per iteration (serl, sjrl) or generation (cmaes)
+    scoring_seeds: int = 2  # serl, sjrl, cmaes: seeds that score each guidance graph
     warmup: int | None = None  # sjrl: agent warm-up iterations; None: a third of them
     shield: str = "causal_pibt"  # sarl: the planner the agent policy acts within
     workers: int = 1  # processes for an iteration's rollouts and scoring runs
@@ -457,7 +458,8 @@ class TrainSpec:
                 table="train",
                 key="shield",
             )
-        for key in ("iterations", "rollout_steps", "rollouts", "popsize", "workers"):
+        for key in ("iterations", "rollout_steps", "rollouts", "popsize", "scoring_seeds",
+                    "workers"):  # fmt: skip
             _positive_int(getattr(self, key), "train", key)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ScenarioError(
@@ -686,6 +688,7 @@ class Scenario:
                 "lr": self.train.lr,
                 "seed": self.train.seed,
                 "popsize": self.train.popsize,
+                "scoring_seeds": self.train.scoring_seeds,
                 **({} if self.train.warmup is None else {"warmup": self.train.warmup}),
                 "shield": self.train.shield,
                 "workers": self.train.workers,
@@ -838,6 +841,7 @@ def _parse(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenar
         lr=t.get("lr", 5e-5),
         seed=t.get("seed", 0),
         popsize=t.get("popsize", 8),
+        scoring_seeds=t.get("scoring_seeds", 2),
         warmup=t.get("warmup"),
         shield=_string(t.get("shield", "causal_pibt"), "train", "shield"),
         workers=t.get("workers", 1),

@@ -312,7 +312,7 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     default a third of ``[train] iterations``), then train both policies on shared
     simulations: each iteration samples ``popsize`` guidance graphs and scores each by the
     throughput of Causal PIBT with the current agent policy (greedy, as at inference) on
-    SERL's two scoring seeds (in ``[train] workers`` processes): the guidance network's
+    SERL's scoring seeds (in ``[train] workers`` processes): the guidance network's
     returns. The agent policy then takes a PPO update on ``[train] rollouts`` rollouts
     under the guidance network's mean graph (the one it is deployed with), on fresh seeds
     as in SARL."""
@@ -456,10 +456,10 @@ def guidance_update(net, optimizer, features, map_, x, returns, gen) -> dict[str
 
 
 def _guidance_score(scenario, map_):
-    """w -> mean throughput of causal_pibt over two seeds: the reward of a guidance graph
-    for SERL and CMA-ES."""
+    """w -> mean throughput of causal_pibt over ``[train] scoring_seeds`` seeds: the
+    reward of a guidance graph for SERL and CMA-ES."""
     spec = scenario.train
-    seeds = tuple(range(spec.seed, spec.seed + 2))
+    seeds = tuple(range(spec.seed, spec.seed + spec.scoring_seeds))
     return functools.partial(evaluate_guidance, map_, scenario.model, "causal_pibt",
                              scenario.agents.count, spec.rollout_steps, seeds)  # fmt: skip
 

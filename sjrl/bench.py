@@ -1,6 +1,6 @@
 """``sjrl bench``: the project's own timings and throughput tables (see BENCHMARKS.md).
 
-Three suites, each printing a table and optionally adding to one JSON file:
+Suites, each printing a table and optionally adding to one JSON file:
 
 - ``speed``: heuristic tables for warehouse_small, then causal_pibt (r2) and pibt
   (standard, rotation) at 256 agents for 512 steps on warehouse_small, and on
@@ -12,6 +12,9 @@ Three suites, each printing a table and optionally adding to one JSON file:
 - ``learning``: agent-policy inference per timestep at ``--agents`` on warehouse_small
   (observations and network, one thread), and the training rollout speed and PPO update
   time of ``sjrl train`` on the small training warehouse (32 agents x 64 steps);
+- ``headroom``: NORL against the one-step lookahead oracle of :mod:`sjrl.headroom` on the
+  small training warehouse at ``--headroom-agents`` agents: how much any agent policy
+  could gain there (paired over ``--seeds`` seeds; minutes);
 - ``physics``: physical execution of 256 robots on the generated warehouse (the
   warehouse_small layout): real-time factor of both fidelities, merged forward moves on
   and off (smart preset), and r2 + causal_pibt against standard + pibt under ADG
@@ -39,7 +42,8 @@ from sjrl.guidance import HeuristicTable, resolve
 from sjrl.planners import make_planner
 from sjrl.world import World
 
-SUITES = ("speed", "large", "throughput", "learning", "physics")
+SUITES = ("speed", "large", "throughput", "learning", "headroom", "physics")
+TRAIN_MAP = "warehouse:rows=2,cols=4"  # scenarios/train_small_warehouse.toml's map
 # (planner, model) pairs of the throughput table, in the order of the issue.
 PAIRS = (
     ("causal_pibt", "r2"),
@@ -82,6 +86,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--policy-steps", type=int, default=32, help="timed timesteps of policy inference"
+    )
+    parser.add_argument(
+        "--headroom-agents", type=int, nargs="+", default=[32, 96],
+        help="agent counts of the headroom suite",
+    )  # fmt: skip
+    parser.add_argument(
+        "--headroom-steps", type=int, default=128, help="timesteps per headroom episode"
+    )
+    parser.add_argument(
+        "--horizon", type=int, default=16, help="lookahead timesteps of the headroom oracle"
     )
     parser.add_argument(
         "--physics-steps", type=int, default=512, help="planned timesteps in the physics suite"
@@ -259,7 +273,7 @@ def learning_suite(args) -> list[dict]:
             "inference_ms": 1e3 * (obs_s + net_s).mean(),
         }
     ]
-    train_map = grid.generate("warehouse:rows=2,cols=4")
+    train_map = grid.generate(TRAIN_MAP)
     w = resolve("uniform", train_map)
     policy = AgentPolicy(train_map)
     gen = torch.Generator().manual_seed(0)
@@ -278,6 +292,37 @@ def learning_suite(args) -> list[dict]:
             "update_s": time.perf_counter() - t0,
         }
     )
+    return rows
+
+
+def headroom_suite(args) -> list[dict]:
+    from sjrl.headroom import lookahead_headroom
+
+    map_ = grid.generate(TRAIN_MAP)
+    w = resolve("uniform", map_)
+    table = HeuristicTable(map_, w, rotations=True)
+    rows = []
+    for agents in args.headroom_agents:
+        runs = [
+            lookahead_headroom(map_, table, w, agents, seed, args.headroom_steps, args.horizon)
+            for seed in range(args.seeds)
+        ]
+        gain = np.array([r.oracle - r.norl for r in runs])
+        rows.append(
+            {
+                "case": "lookahead oracle against NORL",
+                "map": map_.name,
+                "agents": agents,
+                "horizon": args.horizon,
+                "seeds": args.seeds,
+                "norl": float(np.mean([r.norl for r in runs])),
+                "oracle": float(np.mean([r.oracle for r in runs])),
+                "gain_mean": float(gain.mean()),
+                "gain_sem": float(gain.std(ddof=1) / np.sqrt(gain.size)) if gain.size > 1 else 0.0,
+                "deviation_rate": sum(r.deviations for r in runs)
+                / max(1, sum(r.decisions for r in runs)),
+            }
+        )
     return rows
 
 
@@ -346,6 +391,13 @@ def print_rows(suite: str, rows: list[dict]) -> None:
                 f"{r['case']:44} {r['map']:18} N={r['agents']:<5} {r['inference_ms']:.2f} ms/step "
                 f"(observations {r['obs_ms']:.2f}, network {r['network_ms']:.2f})"
             )
+        elif "oracle" in r:
+            print(
+                f"{r['case']:44} {r['map']:18} N={r['agents']:<5} NORL {r['norl']:.3f}  "
+                f"oracle {r['oracle']:.3f}  paired gain {r['gain_mean']:+.3f} ± "
+                f"{r['gain_sem']:.3f} (H={r['horizon']}, {r['seeds']} seeds, "
+                f"{r['deviation_rate']:.1%} of its decisions off NORL)"
+            )
         elif "agent_steps_per_s" in r:
             print(
                 f"{r['case']:44} {r['map']:18} N={r['agents']:<5} "
@@ -379,6 +431,7 @@ def main(args: argparse.Namespace) -> int:
             "large": large_suite,
             "throughput": throughput_suite,
             "learning": learning_suite,
+            "headroom": headroom_suite,
             "physics": physics_suite,
         }[suite]
         rows = run_suite(args)

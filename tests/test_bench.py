@@ -30,3 +30,17 @@ def test_learning_is_a_suite():
     parser = argparse.ArgumentParser()
     bench.add_arguments(parser)
     assert parser.parse_args(["--suite", "learning"]).suite == ["learning"]
+
+
+def test_headroom_suite_reports_a_paired_gain(tmp_path, capsys):
+    out = tmp_path / "h.json"
+    code = cli.main(
+        ["bench", "--suite", "headroom", "--headroom-agents", "8", "--headroom-steps", "6",
+         "--horizon", "3", "--seeds", "2", "--cpu", "-1", "--json", str(out)]
+    )  # fmt: skip
+    assert code == 0
+    (row,) = json.loads(out.read_text())["headroom"]
+    assert row["agents"] == 8 and row["seeds"] == 2 and row["horizon"] == 3
+    assert row["gain_mean"] == pytest.approx(row["oracle"] - row["norl"])
+    assert 0 <= row["deviation_rate"] <= 1
+    assert "paired gain" in capsys.readouterr().out

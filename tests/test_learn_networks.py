@@ -120,7 +120,7 @@ def test_communication_is_attention_over_self_and_valid_neighbours():
         out = comm(h, index, valid)
         q, k, v = comm.qkv(h).view(n, 3, heads, dim // heads).unbind(1)
         for i in range(n):
-            who = [i] + [int(j) for j, ok in zip(index[i], valid[i]) if ok]
+            who = [i] + [int(j) for j, ok in zip(index[i], valid[i], strict=True) if ok]
             scores = (q[i] * k[who]).sum(-1) / math.sqrt(dim // heads)  # [1 + K_i, heads]
             msg = (torch.softmax(scores, dim=0)[..., None] * v[who]).sum(0).reshape(dim)
             expected = comm.norm(h[i] + comm.out(msg))
@@ -131,7 +131,7 @@ def test_leading_dimensions_are_independent_timesteps():
     torch.manual_seed(3)
     actor, critic = AgentNet().eval(), CriticNet().eval()
     steps = [random_batch(n=4, k=2, seed=s) for s in range(3)]
-    stacked = [torch.stack(parts) for parts in zip(*steps)]  # [T=3, N=4, ...]
+    stacked = [torch.stack(parts) for parts in zip(*steps, strict=True)]  # [T=3, N=4, ...]
     with torch.no_grad():
         logits, values = actor(*stacked), critic(*stacked)
         assert logits.shape == (3, 4, 5) and values.shape == (3, 4)

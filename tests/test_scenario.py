@@ -294,7 +294,8 @@ def test_train_table(tmp_path: Path) -> None:
     assert error_of(none).startswith(f"{none}: [train] rollouts: must be")
     assert t.scoring_seeds == 2
     no_seeds = write(
-        tmp_path, '[map]\ngenerator = "warehouse"\n[agents]\ncount = 8\n[train]\nscoring_seeds = 0\n'
+        tmp_path,
+        '[map]\ngenerator = "warehouse"\n[agents]\ncount = 8\n[train]\nscoring_seeds = 0\n',
     )
     assert error_of(no_seeds).startswith(f"{no_seeds}: [train] scoring_seeds: must be")
 

@@ -1,0 +1,119 @@
+"""How much could an agent policy gain over NORL? A one-step lookahead answers it.
+
+An agent policy (SARL, SJRL's agent half) changes one thing only: the first candidate a
+FREE agent tries in Causal PIBT. The lookahead oracle makes that choice with knowledge no
+policy has: at every timestep, ``per_step`` random FREE agents each try every alternative
+to NORL's own first candidate in copies of the simulation, everyone else following NORL
+for ``horizon`` timesteps, and take the alternative under which the team finishes the most
+goals more than under NORL's choice, but only where that advantage is positive under two
+independent draws of the future (goals after the current ones, tie-breaking noise). One
+draw alone picks mostly noise: its advantages have a split-half correlation near zero at a
+horizon of 32 timesteps (BENCHMARKS.md).
+
+Where even this oracle finishes no more goals than NORL, a policy that sees an 11x11
+view has little to learn at that map and density.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+
+from sjrl.grid import Map
+from sjrl.guidance import HeuristicTable
+from sjrl.planners.causal_pibt import CausalPIBT
+from sjrl.world import World
+
+DRAWS = (1, 2)
+"""Seeds of the two independent futures an advantage must be positive under."""
+
+
+@dataclass(frozen=True)
+class Headroom:
+    """One episode of NORL and of the lookahead oracle on the same seed."""
+
+    norl: float  # goals per timestep
+    oracle: float
+    decisions: int  # FREE agents the oracle considered
+    deviations: int  # of those, the ones it moved off NORL's choice
+
+
+def _branch(world: World, planner: CausalPIBT) -> tuple[World, CausalPIBT]:
+    """A copy of the simulation that shares the read-only map, model and tables."""
+    shared = (world.map, world.model, planner.heuristic, planner.guidance)
+    return copy.deepcopy((world, planner), {id(x): x for x in shared})
+
+
+def _goals_ahead(world, planner, proposals, horizon: int, draw: int) -> int:
+    """Goals the team finishes in ``horizon`` timesteps after ``proposals`` (then NORL),
+    under the future ``draw``."""
+    world, planner = _branch(world, planner)
+    world.goal_stream.rng = np.random.default_rng([world.seed, world.t, draw])
+    planner.rng = np.random.default_rng([world.seed, world.t, draw, 1])
+    start = world.finished
+    world.step(planner.plan(world, proposals))
+    for _ in range(horizon - 1):
+        world.step(planner.plan(world))
+    return world.finished - start
+
+
+def _oracle_proposals(world, planner, agents: np.ndarray, horizon: int) -> np.ndarray:
+    """Proposals (-1: none) of the lookahead for ``agents``, each judged on its own."""
+    n = world.num_agents
+    proposals = np.full(n, -1, dtype=np.int64)
+    if agents.size == 0:
+        return proposals
+    first = _branch(world, planner)[1]._candidates(world, None)[:, 0]  # NORL's own choice
+    base = [_goals_ahead(world, planner, None, horizon, d) for d in DRAWS]
+    for i in agents:
+        here = int(world.pos[i])
+        options = [int(v) for v in world.map.nbr[here] if v >= 0] + [here]
+        best, best_gain = -1, 0
+        for v in options:
+            if v == first[i]:
+                continue
+            single = np.full(n, -1, dtype=np.int64)
+            single[i] = v
+            gains = []
+            for d, b in zip(DRAWS, base, strict=True):
+                gains.append(_goals_ahead(world, planner, single, horizon, d) - b)
+                if gains[-1] <= 0:
+                    break  # a second draw cannot make it count
+            if min(gains) > 0 and sum(gains) > best_gain:
+                best, best_gain = v, sum(gains)
+        proposals[i] = best
+    return proposals
+
+
+def lookahead_headroom(
+    map_: Map,
+    heuristic: HeuristicTable,
+    w: np.ndarray,
+    agents: int,
+    seed: int,
+    steps: int = 128,
+    horizon: int = 16,
+    per_step: int = 2,
+) -> Headroom:
+    """NORL and the lookahead oracle (``per_step`` agents a timestep) on ``seed``, r2."""
+    if horizon < 1 or steps < 1 or per_step < 0:
+        raise ValueError(f"need horizon, steps >= 1 and per_step >= 0, got {horizon}, "
+                         f"{steps}, {per_step}")  # fmt: skip
+    norl = World(map_, "r2", agents, seed=seed)
+    planner = CausalPIBT(norl, heuristic, w, seed)
+    for _ in range(steps):
+        norl.step(planner.plan(norl))
+    world = World(map_, "r2", agents, seed=seed)
+    planner = CausalPIBT(world, heuristic, w, seed)
+    pick = np.random.default_rng([seed, 5])
+    decisions = deviations = 0
+    for _ in range(steps):
+        free = np.flatnonzero(planner.free(world))
+        chosen = pick.choice(free, min(per_step, free.size), replace=False)
+        proposals = _oracle_proposals(world, planner, chosen, horizon)
+        decisions += chosen.size
+        deviations += int((proposals >= 0).sum())
+        world.step(planner.plan(world, proposals))
+    return Headroom(norl.throughput, world.throughput, decisions, deviations)

@@ -1,0 +1,64 @@
+"""The lookahead oracle of sjrl.headroom: it leaves the real run alone and deviates only
+where both futures agree."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sjrl import guidance
+from sjrl.grid import Map
+from sjrl.guidance import HeuristicTable
+from sjrl.headroom import _goals_ahead, lookahead_headroom
+from sjrl.planners.causal_pibt import CausalPIBT
+from sjrl.world import World
+
+CORRIDORS = """
+........
+.@@.@@..
+........
+.@@.@@..
+........
+"""
+
+
+@pytest.fixture(scope="module")
+def setting():
+    map_ = Map.from_text(CORRIDORS)
+    w = guidance.uniform(map_)
+    return map_, HeuristicTable(map_, w, rotations=True), w
+
+
+def test_no_lookahead_is_norl(setting):
+    result = lookahead_headroom(*setting, agents=6, seed=3, steps=20, horizon=4, per_step=0)
+    assert result.oracle == result.norl and result.decisions == result.deviations == 0
+
+
+def test_oracle_counts_its_decisions(setting):
+    result = lookahead_headroom(*setting, agents=6, seed=3, steps=20, horizon=4, per_step=2)
+    assert 0 < result.decisions <= 2 * 20
+    assert 0 <= result.deviations <= result.decisions
+    assert result.norl > 0 and result.oracle >= 0
+
+
+def test_branches_leave_the_simulation_alone(setting):
+    map_, table, w = setting
+    world = World(map_, "r2", 6, seed=1)
+    planner = CausalPIBT(world, table, w, 1)
+    for _ in range(3):
+        world.step(planner.plan(world))
+    pos, goal, finished = world.pos.copy(), world.goal.copy(), world.finished
+    rng_state, tasks_state = (
+        planner.rng.bit_generator.state,
+        world.goal_stream.rng.bit_generator.state,
+    )
+    ahead = _goals_ahead(world, planner, None, horizon=10, draw=1)
+    assert ahead == _goals_ahead(world, planner, None, horizon=10, draw=1)  # deterministic
+    assert np.array_equal(world.pos, pos) and np.array_equal(world.goal, goal)
+    assert world.finished == finished and planner.rng.bit_generator.state == rng_state
+    assert world.goal_stream.rng.bit_generator.state == tasks_state
+
+
+def test_bad_arguments_are_errors(setting):
+    with pytest.raises(ValueError, match="horizon"):
+        lookahead_headroom(*setting, agents=4, seed=0, horizon=0)

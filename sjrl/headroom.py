@@ -1,4 +1,4 @@
-"""How much could an agent policy gain over NORL? A one-step lookahead answers it.
+"""How much could an agent policy gain over NORL? A one-step lookahead estimates it.
 
 An agent policy (SARL, SJRL's agent half) changes one thing only: the first candidate a
 FREE agent tries in Causal PIBT. The lookahead oracle makes that choice with knowledge no
@@ -7,8 +7,8 @@ to NORL's own first candidate in copies of the simulation, everyone else followi
 for ``horizon`` timesteps, and take the alternative under which the team finishes the most
 goals more than under NORL's choice, but only where that advantage is positive under two
 independent draws of the future (goals after the current ones, tie-breaking noise). One
-draw alone picks mostly noise: its advantages have a split-half correlation near zero at a
-horizon of 32 timesteps (BENCHMARKS.md).
+draw alone picks mostly noise: the advantages of one alternative under two draws hardly
+correlate at a horizon of 32 timesteps (BENCHMARKS.md).
 
 Where even this oracle finishes no more goals than NORL, a policy that sees an 11x11
 view has little to learn at that map and density.

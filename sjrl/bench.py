@@ -60,6 +60,13 @@ FALLBACK_GENERATORS = {
 }
 
 
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
+    return value
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--suite",
@@ -88,14 +95,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--policy-steps", type=int, default=32, help="timed timesteps of policy inference"
     )
     parser.add_argument(
-        "--headroom-agents", type=int, nargs="+", default=[32, 96],
+        "--headroom-agents", type=_positive_int, nargs="+", default=[32, 96],
         help="agent counts of the headroom suite",
     )  # fmt: skip
     parser.add_argument(
-        "--headroom-steps", type=int, default=128, help="timesteps per headroom episode"
+        "--headroom-steps", type=_positive_int, default=128, help="timesteps per headroom episode"
     )
     parser.add_argument(
-        "--horizon", type=int, default=16, help="lookahead timesteps of the headroom oracle"
+        "--horizon", type=_positive_int, default=16, help="lookahead timesteps of the oracle"
     )
     parser.add_argument(
         "--physics-steps", type=int, default=512, help="planned timesteps in the physics suite"
@@ -296,9 +303,14 @@ def learning_suite(args) -> list[dict]:
 
 
 def headroom_suite(args) -> list[dict]:
+    from sjrl.cli import UsageError
+    from sjrl.evaluate import paired_gain
     from sjrl.headroom import lookahead_headroom
 
     map_ = grid.generate(TRAIN_MAP)
+    if max(args.headroom_agents) > map_.num_vertices:
+        raise UsageError(f"--headroom-agents: {max(args.headroom_agents)} agents do not fit "
+                         f"on {map_.name} ({map_.num_vertices} free cells)")  # fmt: skip
     w = resolve("uniform", map_)
     table = HeuristicTable(map_, w, rotations=True)
     rows = []
@@ -307,7 +319,9 @@ def headroom_suite(args) -> list[dict]:
             lookahead_headroom(map_, table, w, agents, seed, args.headroom_steps, args.horizon)
             for seed in range(args.seeds)
         ]
-        gain = np.array([r.oracle - r.norl for r in runs])
+        norl, oracle = ({"throughput": {"per_seed": [getattr(r, k) for r in runs]}}
+                        for k in ("norl", "oracle"))  # fmt: skip
+        gain = paired_gain(oracle, norl)
         rows.append(
             {
                 "case": "lookahead oracle against NORL",
@@ -317,8 +331,8 @@ def headroom_suite(args) -> list[dict]:
                 "seeds": args.seeds,
                 "norl": float(np.mean([r.norl for r in runs])),
                 "oracle": float(np.mean([r.oracle for r in runs])),
-                "gain_mean": float(gain.mean()),
-                "gain_sem": float(gain.std(ddof=1) / np.sqrt(gain.size)) if gain.size > 1 else 0.0,
+                "gain_mean": gain["mean"],
+                "gain_sem": gain["sem"],  # None for one seed
                 "deviation_rate": sum(r.deviations for r in runs)
                 / max(1, sum(r.decisions for r in runs)),
             }
@@ -395,7 +409,7 @@ def print_rows(suite: str, rows: list[dict]) -> None:
             print(
                 f"{r['case']:44} {r['map']:18} N={r['agents']:<5} NORL {r['norl']:.3f}  "
                 f"oracle {r['oracle']:.3f}  paired gain {r['gain_mean']:+.3f} ± "
-                f"{r['gain_sem']:.3f} (H={r['horizon']}, {r['seeds']} seeds, "
+                f"{r['gain_sem'] or 0:.3f} (H={r['horizon']}, {r['seeds']} seeds, "
                 f"{r['deviation_rate']:.1%} of its decisions off NORL)"
             )
         elif "agent_steps_per_s" in r:

@@ -44,3 +44,11 @@ def test_headroom_suite_reports_a_paired_gain(tmp_path, capsys):
     assert row["gain_mean"] == pytest.approx(row["oracle"] - row["norl"])
     assert 0 <= row["deviation_rate"] <= 1
     assert "paired gain" in capsys.readouterr().out
+
+
+def test_headroom_suite_refuses_bad_counts(capsys):
+    assert cli.main(["bench", "--suite", "headroom", "--horizon", "0"]) == 2
+    assert "--horizon: must be a positive integer" in capsys.readouterr().err
+    too_many = ["bench", "--suite", "headroom", "--headroom-agents", "900", "--cpu", "-1"]
+    assert cli.main(too_many) == 2
+    assert "900 agents do not fit" in capsys.readouterr().err

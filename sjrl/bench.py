@@ -12,9 +12,10 @@ Suites, each printing a table and optionally adding to one JSON file:
 - ``learning``: agent-policy inference per timestep at ``--agents`` on warehouse_small
   (observations and network, one thread), and the training rollout speed and PPO update
   time of ``sjrl train`` on the small training warehouse (32 agents x 64 steps);
-- ``headroom``: NORL against the one-step lookahead oracle of :mod:`sjrl.headroom` on the
-  small training warehouse at ``--headroom-agents`` agents: how much any agent policy
-  could gain there (paired over ``--seeds`` seeds; minutes);
+- ``headroom``: NORL against the one-step lookahead oracle of :mod:`sjrl.headroom` on
+  ``--headroom-map`` (default the small training warehouse) at ``--headroom-agents``
+  agents: how much any agent policy could gain there (paired over ``--seeds`` seeds;
+  minutes);
 - ``physics``: physical execution of 256 robots on the generated warehouse (the
   warehouse_small layout): real-time factor of both fidelities, merged forward moves on
   and off (smart preset), and r2 + causal_pibt against standard + pibt under ADG
@@ -94,6 +95,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--policy-steps", type=int, default=32, help="timed timesteps of policy inference"
     )
+    parser.add_argument(
+        "--headroom-map", default=TRAIN_MAP,
+        help="benchmark map name or generator of the headroom suite (default: the training map)",
+    )  # fmt: skip
     parser.add_argument(
         "--headroom-agents", type=_positive_int, nargs="+", default=[32, 96],
         help="agent counts of the headroom suite",
@@ -307,7 +312,7 @@ def headroom_suite(args) -> list[dict]:
     from sjrl.evaluate import paired_gain
     from sjrl.headroom import lookahead_headroom
 
-    map_ = grid.generate(TRAIN_MAP)
+    map_ = find_map(args.headroom_map, args.maps) or grid.generate(args.headroom_map)
     if max(args.headroom_agents) > map_.num_vertices:
         raise UsageError(f"--headroom-agents: {max(args.headroom_agents)} agents do not fit "
                          f"on {map_.name} ({map_.num_vertices} free cells)")  # fmt: skip

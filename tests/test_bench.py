@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from sjrl import bench, cli
+from sjrl import bench, cli, grid
 
 
 def test_learning_suite_reports_inference_and_rollout_speed(tmp_path, capsys):
@@ -35,11 +35,13 @@ def test_learning_is_a_suite():
 def test_headroom_suite_reports_a_paired_gain(tmp_path, capsys):
     out = tmp_path / "h.json"
     code = cli.main(
-        ["bench", "--suite", "headroom", "--headroom-agents", "8", "--headroom-steps", "6",
-         "--horizon", "3", "--seeds", "2", "--cpu", "-1", "--json", str(out)]
+        ["bench", "--suite", "headroom", "--headroom-map", "warehouse:rows=1,cols=2",
+         "--headroom-agents", "8", "--headroom-steps", "6", "--horizon", "3", "--seeds", "2",
+         "--cpu", "-1", "--json", str(out)]
     )  # fmt: skip
     assert code == 0
     (row,) = json.loads(out.read_text())["headroom"]
+    assert row["map"] == grid.generate("warehouse:rows=1,cols=2").name
     assert row["agents"] == 8 and row["seeds"] == 2 and row["horizon"] == 3
     assert row["gain_mean"] == pytest.approx(row["oracle"] - row["norl"])
     assert 0 <= row["deviation_rate"] <= 1

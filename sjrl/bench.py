@@ -324,9 +324,7 @@ def headroom_suite(args) -> list[dict]:
             lookahead_headroom(map_, table, w, agents, seed, args.headroom_steps, args.horizon)
             for seed in range(args.seeds)
         ]
-        norl, oracle = ({"throughput": {"per_seed": [getattr(r, k) for r in runs]}}
-                        for k in ("norl", "oracle"))  # fmt: skip
-        gain = paired_gain(oracle, norl)
+        gain = paired_gain([r.oracle for r in runs], [r.norl for r in runs])
         rows.append(
             {
                 "case": "lookahead oracle against NORL",

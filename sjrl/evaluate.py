@@ -15,6 +15,7 @@ import dataclasses
 import json
 import math
 import statistics
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -100,7 +101,9 @@ def run_eval(
         for method, points in curves.items():
             if method != "norl":
                 for point, base in zip(points, curves["norl"], strict=True):
-                    point["gain_over_norl"] = paired_gain(point, base)
+                    point["gain_over_norl"] = paired_gain(
+                        point["throughput"]["per_seed"], base["throughput"]["per_seed"]
+                    )
     return {
         "scenario": scenario.name,
         "map": scenario.map.spec(),
@@ -113,11 +116,10 @@ def run_eval(
     }
 
 
-def paired_gain(point: dict[str, Any], base: dict[str, Any]) -> dict[str, float]:
-    """``{mean, sem}`` of the per-seed throughput differences ``point - base`` (same seeds);
-    ``sem`` is None for a single seed."""
-    diffs = [a - b for a, b in zip(point["throughput"]["per_seed"],
-                                   base["throughput"]["per_seed"], strict=True)]  # fmt: skip
+def paired_gain(values: Sequence[float], base: Sequence[float]) -> dict[str, float | None]:
+    """``{mean, sem}`` of the per-seed differences ``values - base`` (same seeds); ``sem``
+    is None for a single seed."""
+    diffs = [a - b for a, b in zip(values, base, strict=True)]
     sem = statistics.stdev(diffs) / math.sqrt(len(diffs)) if len(diffs) > 1 else None
     return {"mean": statistics.fmean(diffs), "sem": sem}
 

@@ -175,7 +175,7 @@ def test_paired_gain_is_the_mean_and_standard_error_of_per_seed_differences():
 
     # Differences 0.1, 0.3, 0.2: mean 0.2, sample std 0.1, s.e.m. 0.1 / sqrt(3).
     base, better = point(1.0, 2.0, 1.5), point(1.1, 2.3, 1.7)
-    gain = paired_gain(better, base)
+    gain = paired_gain(better["throughput"]["per_seed"], base["throughput"]["per_seed"])
     assert gain["mean"] == pytest.approx(0.2) and gain["sem"] == pytest.approx(0.1 / np.sqrt(3))
     better["gain_over_norl"] = gain
     table = format_table({"curves": {"norl": [base], "serl": [better]}})

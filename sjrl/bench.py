@@ -14,8 +14,9 @@ Suites, each printing a table and optionally adding to one JSON file:
   time of ``sjrl train`` on the small training warehouse (32 agents x 64 steps);
 - ``headroom``: NORL against the one-step lookahead oracle of :mod:`sjrl.headroom` on
   ``--headroom-map`` (default the small training warehouse) at ``--headroom-agents``
-  agents: how much any agent policy could gain there (paired over ``--seeds`` seeds;
-  minutes);
+  agents, both under ``--headroom-guidance`` (default uniform; a checkpoint's graph, e.g.
+  SERL's, asks what an agent policy could add on top of it): how much any agent policy
+  could gain there (paired over ``--seeds`` seeds; minutes);
 - ``physics``: physical execution of 256 robots on the generated warehouse (the
   warehouse_small layout): real-time factor of both fidelities, merged forward moves on
   and off (smart preset), and r2 + causal_pibt against standard + pibt under ADG
@@ -107,8 +108,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--headroom-steps", type=_positive_int, default=128, help="timesteps per headroom episode"
     )
     parser.add_argument(
+        "--headroom-guidance", default="uniform",
+        help="guidance graph of the headroom suite: uniform, expert, a .npy file or a "
+        "checkpoint (its graph, e.g. models/policies/small_warehouse-serl)",
+    )  # fmt: skip
+    parser.add_argument(
         "--horizon", type=_positive_int, default=16, help="lookahead timesteps of the oracle"
     )
+    parser.add_argument(
+        "--per-step", type=_positive_int, default=2,
+        help="FREE agents the oracle tries alternatives for each timestep",
+    )  # fmt: skip
+    parser.add_argument(
+        "--draws", type=_positive_int, default=2,
+        help="independent futures under which an alternative must gain to be taken",
+    )  # fmt: skip
     parser.add_argument(
         "--physics-steps", type=int, default=512, help="planned timesteps in the physics suite"
     )
@@ -307,6 +321,23 @@ def learning_suite(args) -> list[dict]:
     return rows
 
 
+def _headroom_guidance(spec: str, map_: grid.Map) -> np.ndarray:
+    """``--headroom-guidance``: a guidance string as in a scenario, or a checkpoint's graph."""
+    from sjrl.cli import UsageError
+
+    if spec in ("uniform", "expert") or spec.endswith(".npy"):
+        return resolve(spec, map_)
+    from sjrl.learn.checkpoint import CheckpointError, load
+
+    try:
+        graph = load(spec, map_, "r2").guidance
+    except CheckpointError as err:
+        raise UsageError(f"--headroom-guidance: {err}") from None
+    if graph is None:
+        raise UsageError(f"--headroom-guidance: checkpoint {spec} holds no guidance graph")
+    return graph
+
+
 def headroom_suite(args) -> list[dict]:
     from sjrl.cli import UsageError
     from sjrl.evaluate import paired_gain
@@ -316,12 +347,13 @@ def headroom_suite(args) -> list[dict]:
     if max(args.headroom_agents) > map_.num_vertices:
         raise UsageError(f"--headroom-agents: {max(args.headroom_agents)} agents do not fit "
                          f"on {map_.name} ({map_.num_vertices} free cells)")  # fmt: skip
-    w = resolve("uniform", map_)
+    w = _headroom_guidance(args.headroom_guidance, map_)
     table = HeuristicTable(map_, w, rotations=True)
     rows = []
     for agents in args.headroom_agents:
         runs = [
-            lookahead_headroom(map_, table, w, agents, seed, args.headroom_steps, args.horizon)
+            lookahead_headroom(map_, table, w, agents, seed, args.headroom_steps, args.horizon,
+                               args.per_step, args.draws)  # fmt: skip
             for seed in range(args.seeds)
         ]
         gain = paired_gain([r.oracle for r in runs], [r.norl for r in runs])
@@ -330,7 +362,10 @@ def headroom_suite(args) -> list[dict]:
                 "case": "lookahead oracle against NORL",
                 "map": map_.name,
                 "agents": agents,
+                "guidance": args.headroom_guidance,
                 "horizon": args.horizon,
+                "per_step": args.per_step,
+                "draws": args.draws,
                 "seeds": args.seeds,
                 "norl": float(np.mean([r.norl for r in runs])),
                 "oracle": float(np.mean([r.oracle for r in runs])),
@@ -412,7 +447,8 @@ def print_rows(suite: str, rows: list[dict]) -> None:
             print(
                 f"{r['case']:44} {r['map']:18} N={r['agents']:<5} NORL {r['norl']:.3f}  "
                 f"oracle {r['oracle']:.3f}  paired gain {r['gain_mean']:+.3f} ± "
-                f"{r['gain_sem'] or 0:.3f} (H={r['horizon']}, {r['seeds']} seeds, "
+                f"{r['gain_sem'] or 0:.3f} ({r['guidance']}, H={r['horizon']}, "
+                f"{r['per_step']} agents x {r['draws']} draws, {r['seeds']} seeds, "
                 f"{r['deviation_rate']:.1%} of its decisions off NORL)"
             )
         elif "agent_steps_per_s" in r:

@@ -5,10 +5,11 @@ FREE agent tries in Causal PIBT. The lookahead oracle makes that choice with kno
 policy has: at every timestep, ``per_step`` random FREE agents each try every alternative
 to NORL's own first candidate in copies of the simulation, everyone else following NORL
 for ``horizon`` timesteps, and take the alternative under which the team finishes the most
-goals more than under NORL's choice, but only where that advantage is positive under two
-independent draws of the future (goals after the current ones, tie-breaking noise). One
-draw alone picks mostly noise: the advantages of one alternative under two draws hardly
-correlate at a horizon of 32 timesteps (BENCHMARKS.md).
+goals more than under NORL's choice, but only where that advantage is positive under
+every one of ``draws`` independent draws of the future (goals after the current ones,
+tie-breaking noise; two by default). One draw alone picks mostly noise: the advantages of
+one alternative under two draws hardly correlate at a horizon of 32 timesteps
+(BENCHMARKS.md); more draws make the oracle pickier and its deviations surer.
 
 Where even this oracle finishes no more goals than NORL, a policy that sees an 11x11
 view has little to learn at that map and density.
@@ -25,9 +26,6 @@ from sjrl.grid import Map
 from sjrl.guidance import HeuristicTable
 from sjrl.planners.causal_pibt import CausalPIBT
 from sjrl.world import World
-
-DRAWS = (1, 2)
-"""Seeds of the two independent futures an advantage must be positive under."""
 
 
 @dataclass(frozen=True)
@@ -59,14 +57,16 @@ def _goals_ahead(world, planner, proposals, horizon: int, draw: int) -> int:
     return world.finished - start
 
 
-def _oracle_proposals(world, planner, agents: np.ndarray, horizon: int) -> np.ndarray:
-    """Proposals (-1: none) of the lookahead for ``agents``, each judged on its own."""
+def _oracle_proposals(world, planner, agents: np.ndarray, horizon: int, draws: int) -> np.ndarray:
+    """Proposals (-1: none) of the lookahead for ``agents``, each judged on its own under
+    the futures 1..``draws``."""
     n = world.num_agents
     proposals = np.full(n, -1, dtype=np.int64)
     if agents.size == 0:
         return proposals
     first = _branch(world, planner)[1]._candidates(world, None)[:, 0]  # NORL's own choice
-    base = [_goals_ahead(world, planner, None, horizon, d) for d in DRAWS]
+    futures = range(1, draws + 1)
+    base = [_goals_ahead(world, planner, None, horizon, d) for d in futures]
     for i in agents:
         here = int(world.pos[i])
         options = [int(v) for v in world.map.nbr[here] if v >= 0] + [here]
@@ -77,10 +77,10 @@ def _oracle_proposals(world, planner, agents: np.ndarray, horizon: int) -> np.nd
             single = np.full(n, -1, dtype=np.int64)
             single[i] = v
             gains = []
-            for d, b in zip(DRAWS, base, strict=True):
+            for d, b in zip(futures, base, strict=True):
                 gains.append(_goals_ahead(world, planner, single, horizon, d) - b)
                 if gains[-1] <= 0:
-                    break  # a second draw cannot make it count
+                    break  # another draw cannot make it count
             if min(gains) > 0 and sum(gains) > best_gain:
                 best, best_gain = v, sum(gains)
         proposals[i] = best
@@ -96,11 +96,13 @@ def lookahead_headroom(
     steps: int = 128,
     horizon: int = 16,
     per_step: int = 2,
+    draws: int = 2,
 ) -> Headroom:
-    """NORL and the lookahead oracle (``per_step`` agents a timestep) on ``seed``, r2."""
-    if horizon < 1 or steps < 1 or per_step < 0:
-        raise ValueError(f"need horizon, steps >= 1 and per_step >= 0, got {horizon}, "
-                         f"{steps}, {per_step}")  # fmt: skip
+    """NORL and the lookahead oracle (``per_step`` agents a timestep, ``draws`` futures)
+    on ``seed``, r2, both under guidance ``w`` (the graph ``heuristic`` was built on)."""
+    if horizon < 1 or steps < 1 or draws < 1 or per_step < 0:
+        raise ValueError(f"need horizon, steps, draws >= 1 and per_step >= 0, got {horizon}, "
+                         f"{steps}, {draws}, {per_step}")  # fmt: skip
     norl = World(map_, "r2", agents, seed=seed)
     planner = CausalPIBT(norl, heuristic, w, seed)
     for _ in range(steps):
@@ -112,7 +114,7 @@ def lookahead_headroom(
     for _ in range(steps):
         free = np.flatnonzero(planner.free(world))
         chosen = pick.choice(free, min(per_step, free.size), replace=False)
-        proposals = _oracle_proposals(world, planner, chosen, horizon)
+        proposals = _oracle_proposals(world, planner, chosen, horizon, draws)
         decisions += chosen.size
         deviations += int((proposals >= 0).sum())
         world.step(planner.plan(world, proposals))

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from sjrl import bench, cli, grid
+from sjrl import bench, cli, grid, guidance
 
 
 def test_learning_suite_reports_inference_and_rollout_speed(tmp_path, capsys):
@@ -43,6 +43,7 @@ def test_headroom_suite_reports_a_paired_gain(tmp_path, capsys):
     (row,) = json.loads(out.read_text())["headroom"]
     assert row["map"] == grid.generate("warehouse:rows=1,cols=2").name
     assert row["agents"] == 8 and row["seeds"] == 2 and row["horizon"] == 3
+    assert row["guidance"] == "uniform" and row["per_step"] == 2 and row["draws"] == 2
     assert row["gain_mean"] == pytest.approx(row["oracle"] - row["norl"])
     assert 0 <= row["deviation_rate"] <= 1
     assert "paired gain" in capsys.readouterr().out
@@ -54,3 +55,38 @@ def test_headroom_suite_refuses_bad_counts(capsys):
     too_many = ["bench", "--suite", "headroom", "--headroom-agents", "900", "--cpu", "-1"]
     assert cli.main(too_many) == 2
     assert "900 agents do not fit" in capsys.readouterr().err
+
+
+def _checkpoint(tmp_path, map_, guidance):
+    from sjrl.learn import checkpoint
+
+    meta = {"map": map_.name, "map_digest": map_.digest(), "model": "r2"}
+    stem = tmp_path / "graph"
+    checkpoint.save(stem, checkpoint.Checkpoint(meta, guidance=guidance))
+    return str(stem)
+
+
+def test_headroom_suite_runs_under_a_checkpoints_graph(tmp_path):
+    spec = "warehouse:rows=1,cols=2"
+    map_ = grid.generate(spec)
+    w = guidance.expert(map_)
+    out = tmp_path / "h.json"
+    common = ["bench", "--suite", "headroom", "--headroom-map", spec, "--headroom-agents", "8",
+              "--headroom-steps", "6", "--horizon", "3", "--seeds", "2", "--cpu", "-1"]  # fmt: skip
+    rows = []
+    for graph in ("expert", _checkpoint(tmp_path, map_, w)):
+        assert cli.main([*common, "--headroom-guidance", graph, "--json", str(out)]) == 0
+        (row,) = json.loads(out.read_text())["headroom"]
+        rows.append(row)
+    assert rows[1]["guidance"].endswith("graph")
+    assert rows[0]["norl"] == rows[1]["norl"]  # the same graph, whichever way it came
+
+
+def test_headroom_suite_refuses_a_checkpoint_without_a_graph(tmp_path, capsys):
+    map_ = grid.generate(bench.TRAIN_MAP)
+    stem = _checkpoint(tmp_path, map_, None)
+    args = ["bench", "--suite", "headroom", "--headroom-guidance", stem, "--cpu", "-1"]
+    assert cli.main(args) == 2
+    assert "holds no guidance graph" in capsys.readouterr().err
+    assert cli.main([*args[:-3], str(tmp_path / "missing"), "--cpu", "-1"]) == 2
+    assert "checkpoint file not found" in capsys.readouterr().err

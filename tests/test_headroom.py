@@ -9,7 +9,7 @@ import pytest
 from sjrl import guidance
 from sjrl.grid import Map
 from sjrl.guidance import HeuristicTable
-from sjrl.headroom import _goals_ahead, lookahead_headroom
+from sjrl.headroom import _goals_ahead, _oracle_proposals, lookahead_headroom
 from sjrl.planners.causal_pibt import CausalPIBT
 from sjrl.world import World
 
@@ -62,3 +62,21 @@ def test_branches_leave_the_simulation_alone(setting):
 def test_bad_arguments_are_errors(setting):
     with pytest.raises(ValueError, match="horizon"):
         lookahead_headroom(*setting, agents=4, seed=0, horizon=0)
+    with pytest.raises(ValueError, match="draws"):
+        lookahead_headroom(*setting, agents=4, seed=0, draws=0)
+
+
+def test_more_draws_deviate_only_where_fewer_would(setting):
+    map_, table, w = setting
+    world = World(map_, "r2", 6, seed=2)
+    planner = CausalPIBT(world, table, w, 2)
+    deviating = {1: 0, 3: 0}
+    for _ in range(12):
+        free = np.flatnonzero(planner.free(world))
+        by_draws = {d: _oracle_proposals(world, planner, free, 4, d) >= 0 for d in deviating}
+        # An alternative taken under three futures gained under the first of them too.
+        assert not np.any(by_draws[3] & ~by_draws[1])
+        for d in deviating:
+            deviating[d] += int(by_draws[d].sum())
+        world.step(planner.plan(world))
+    assert deviating[1] > deviating[3] >= 0  # the single draw takes noise the others refuse

@@ -16,7 +16,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import ctypes
 import json
+import os
+import platform
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -689,6 +692,27 @@ def _write_json(path: Path, document: dict[str, Any]) -> None:
 
 # Entry point ----------------------------------------------------------------------------
 
+# glibc's mallopt parameters and the values the command line sets (see keep_freed_memory).
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+KEEP_MMAP_BELOW, KEEP_TRIM_BELOW = 32 << 20, 64 << 20
+
+
+def keep_freed_memory() -> bool:
+    """Have glibc keep freed memory for reuse instead of handing it back to the OS; True
+    where it was set. The agent network frees and re-allocates megabytes of activations
+    every timestep, and faulting them in again cost 1.5-2 of 11 ms per timestep at 256
+    agents (BENCHMARKS.md). The command line owns its process, so it sets this once
+    (forked workers inherit it); the user's own ``MALLOC_MMAP_THRESHOLD_`` or
+    ``MALLOC_TRIM_THRESHOLD_``, and any platform without glibc, are left alone."""
+    if platform.libc_ver()[0] != "glibc" or any(
+        name in os.environ for name in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_")
+    ):
+        return False
+    libc = ctypes.CDLL("libc.so.6")
+    return bool(libc.mallopt(M_MMAP_THRESHOLD, KEEP_MMAP_BELOW)) and bool(
+        libc.mallopt(M_TRIM_THRESHOLD, KEEP_TRIM_BELOW)
+    )
+
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code (the console script exits with it)."""
@@ -697,6 +721,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from sjrl.runner import BaselineError
     from sjrl.scenario import ScenarioError
 
+    keep_freed_memory()
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

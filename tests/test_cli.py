@@ -565,3 +565,12 @@ def test_run_seed_is_reproducible(tiny):
     assert a["trace"] == b["trace"]
     assert a["throughput"] == a["trace"]["throughput"] == a["finished"] / 30
     assert sum(a["wait_count"]) == round(a["wait_fraction"] * 30 * 8)
+
+
+def test_the_command_line_keeps_freed_memory_unless_the_user_tuned_malloc(monkeypatch):
+    import platform
+
+    glibc = platform.libc_ver()[0] == "glibc"
+    assert cli.keep_freed_memory() is glibc  # mallopt accepts both values on glibc
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "131072")
+    assert cli.keep_freed_memory() is False

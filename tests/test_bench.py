@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
+import numpy as np
 import pytest
 
 from sjrl import bench, cli, grid, guidance
@@ -57,36 +58,42 @@ def test_headroom_suite_refuses_bad_counts(capsys):
     assert "900 agents do not fit" in capsys.readouterr().err
 
 
-def _checkpoint(tmp_path, map_, guidance):
+def _checkpoint(tmp_path, map_, graph):
     from sjrl.learn import checkpoint
 
     meta = {"map": map_.name, "map_digest": map_.digest(), "model": "r2"}
     stem = tmp_path / "graph"
-    checkpoint.save(stem, checkpoint.Checkpoint(meta, guidance=guidance))
+    checkpoint.save(stem, checkpoint.Checkpoint(meta, guidance=graph))
     return str(stem)
+
+
+def test_headroom_guidance_is_a_scenario_string_or_a_checkpoints_graph(tmp_path):
+    map_ = grid.generate("warehouse:rows=1,cols=2")
+    w = guidance.expert(map_)
+    assert np.array_equal(bench._headroom_guidance("uniform", map_), guidance.uniform(map_))
+    from_checkpoint = bench._headroom_guidance(_checkpoint(tmp_path, map_, w), map_)
+    assert np.array_equal(from_checkpoint, w)
+    assert not np.array_equal(from_checkpoint, guidance.uniform(map_))
 
 
 def test_headroom_suite_runs_under_a_checkpoints_graph(tmp_path):
     spec = "warehouse:rows=1,cols=2"
-    map_ = grid.generate(spec)
-    w = guidance.expert(map_)
+    stem = _checkpoint(tmp_path, grid.generate(spec), guidance.expert(grid.generate(spec)))
     out = tmp_path / "h.json"
-    common = ["bench", "--suite", "headroom", "--headroom-map", spec, "--headroom-agents", "8",
-              "--headroom-steps", "6", "--horizon", "3", "--seeds", "2", "--cpu", "-1"]  # fmt: skip
-    rows = []
-    for graph in ("expert", _checkpoint(tmp_path, map_, w)):
-        assert cli.main([*common, "--headroom-guidance", graph, "--json", str(out)]) == 0
-        (row,) = json.loads(out.read_text())["headroom"]
-        rows.append(row)
-    assert rows[1]["guidance"].endswith("graph")
-    assert rows[0]["norl"] == rows[1]["norl"]  # the same graph, whichever way it came
+    code = cli.main(
+        ["bench", "--suite", "headroom", "--headroom-map", spec, "--headroom-agents", "8",
+         "--headroom-steps", "6", "--horizon", "3", "--seeds", "1", "--per-step", "3",
+         "--draws", "1", "--headroom-guidance", stem, "--cpu", "-1", "--json", str(out)]
+    )  # fmt: skip
+    assert code == 0
+    (row,) = json.loads(out.read_text())["headroom"]
+    assert row["guidance"] == stem and row["per_step"] == 3 and row["draws"] == 1
 
 
-def test_headroom_suite_refuses_a_checkpoint_without_a_graph(tmp_path, capsys):
-    map_ = grid.generate(bench.TRAIN_MAP)
-    stem = _checkpoint(tmp_path, map_, None)
-    args = ["bench", "--suite", "headroom", "--headroom-guidance", stem, "--cpu", "-1"]
-    assert cli.main(args) == 2
-    assert "holds no guidance graph" in capsys.readouterr().err
-    assert cli.main([*args[:-3], str(tmp_path / "missing"), "--cpu", "-1"]) == 2
-    assert "checkpoint file not found" in capsys.readouterr().err
+def test_headroom_suite_refuses_checkpoints_without_a_graph(tmp_path, capsys):
+    stem = _checkpoint(tmp_path, grid.generate(bench.TRAIN_MAP), None)
+    for graph, message in ((stem, "holds no guidance graph"),
+                           (str(tmp_path / "missing"), "checkpoint file not found")):  # fmt: skip
+        args = ["bench", "--suite", "headroom", "--headroom-guidance", graph, "--cpu", "-1"]
+        assert cli.main(args) == 2
+        assert message in capsys.readouterr().err

@@ -41,6 +41,8 @@ TRAIN_METHODS = ("sarl", "serl", "sjrl", "cmaes")
 # The planners an agent policy is trained within ([train] shield; the ablation's naive
 # shields run such a policy with `[planner] name = "nvcs" | "nacs"` and a checkpoint).
 SHIELDS = ("causal_pibt", "nvcs", "nacs")
+# The agent policy's reward ([train] reward): the seed's own + mean of the 5x5 view, or own.
+REWARDS = ("shared", "own")
 CHECKPOINT_PLANNERS = (*LEARNED_PLANNERS, "nvcs", "nacs")
 
 DEFAULT_MODEL = "r2"
@@ -98,7 +100,7 @@ TABLES: dict[str, tuple[str, ...]] = {
     "output": ("trace", "json", "heatmap", "poses", "record"),
     "train": (
         "method", "iterations", "rollout_steps", "rollouts", "lr", "seed", "popsize",
-        "scoring_seeds", "warmup", "shield", "workers", "out",
+        "scoring_seeds", "warmup", "shield", "reward", "workers", "out",
     ),  # fmt: skip
 }
 # Tables and keys that later issues will add; naming them gets "not supported yet"
@@ -446,12 +448,14 @@ class TrainSpec:
     scoring_seeds: int = 2  # serl, sjrl, cmaes: seeds that score each guidance graph
     warmup: int | None = None  # sjrl: agent warm-up iterations; None: a third of them
     shield: str = "causal_pibt"  # sarl: the planner the agent policy acts within
+    reward: str = "shared"  # sarl, sjrl: "shared" (the seed's, + 5x5 mean) or "own"
     workers: int = 1  # processes for an iteration's rollouts and scoring runs
     out: Path | None = None  # checkpoint path stem; default models/policies/SCENARIO-METHOD
 
     def __post_init__(self) -> None:
         _choice(self.method, TRAIN_METHODS, "train", "method")
         _choice(self.shield, SHIELDS, "train", "shield")
+        _choice(self.reward, REWARDS, "train", "reward")
         if self.shield != "causal_pibt" and self.method != "sarl":
             raise ScenarioError(
                 f"only sarl trains within another shield than causal_pibt, not {self.method}",
@@ -691,6 +695,7 @@ class Scenario:
                 "scoring_seeds": self.train.scoring_seeds,
                 **({} if self.train.warmup is None else {"warmup": self.train.warmup}),
                 "shield": self.train.shield,
+                "reward": self.train.reward,
                 "workers": self.train.workers,
                 "out": text(self.train.out),
             },
@@ -844,6 +849,7 @@ def _parse(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenar
         scoring_seeds=t.get("scoring_seeds", 2),
         warmup=t.get("warmup"),
         shield=_string(t.get("shield", "causal_pibt"), "train", "shield"),
+        reward=_string(t.get("reward", "shared"), "train", "reward"),
         workers=t.get("workers", 1),
         out=optional_path("train", "out"),
     )

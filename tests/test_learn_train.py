@@ -323,3 +323,23 @@ def test_cmaes_resume_continues_exactly_where_it_stopped(tmp_path):
     m = generate("warehouse:rows=1,cols=2")
     assert np.array_equal(load_trained(tmp_path / "split", m, "r2")[0],
                           load_trained(tmp_path / "straight", m, "r2")[0])  # fmt: skip
+
+
+def test_own_reward_leaves_out_the_neighbours():
+    import torch
+
+    from sjrl.learn.train import rollout
+
+    m = Map.from_text("......\n.@@.@.\n......\n.@..@.\n......")
+    w = uniform(m)
+    policy = AgentPolicy(m)
+    rolls = {
+        reward: rollout(m, "r2", 8, 10, 4, policy, w, torch.Generator().manual_seed(0),
+                        reward=reward)  # fmt: skip
+        for reward in ("shared", "own")
+    }
+    shared, own = rolls["shared"], rolls["own"]
+    assert np.array_equal(shared.actions, own.actions)  # the same run, rewarded otherwise
+    # -1 plus whole timesteps of progress; the shared reward adds means over neighbours.
+    assert np.array_equal(own.rewards, np.round(own.rewards)) and own.rewards.max() <= 0
+    assert not np.array_equal(shared.rewards, np.round(shared.rewards))

@@ -199,6 +199,14 @@ def test_train_shield(tmp_path: Path) -> None:
         parse_scenario(minimal(train={"shield": "pibt"}), None, Path("."))
 
 
+def test_train_reward(tmp_path: Path) -> None:
+    assert parse_scenario(minimal(train={}), None, Path(".")).train.reward == "shared"
+    scenario = parse_scenario(minimal(train={"reward": "own"}), None, Path("."))
+    assert scenario.train.reward == "own" and scenario.to_dict()["train"]["reward"] == "own"
+    with pytest.raises(ScenarioError, match="must be one of shared, own"):
+        parse_scenario(minimal(train={"reward": "team"}), None, Path("."))
+
+
 def test_generator_with_parameters() -> None:
     spec = "random:height=32,width=32,obstacle_ratio=0.2,seed=1"
     s = parse_scenario(minimal(map={"generator": spec}), None, Path("."))

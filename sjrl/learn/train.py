@@ -8,8 +8,9 @@ SARL, top to bottom (CleanRL style): each iteration runs ``[train] rollouts`` ro
 for the FREE agents' next vertices. Rewards per agent and timestep: -1, plus the progress
 ``dist(s_t, g) - dist(s_t+1, g)`` in unit-cost timesteps (summed between an agent's
 decisions this is the progress from decision to decision), plus the mean reward of the
-agents in its 5x5 view. Advantages by decision-point GAE, then a
-PPO update (lr, clip 0.2, GAE lambda 0.95, gamma 0.99, max grad norm 1, target KL 0.02).
+agents in its 5x5 view (``[train] reward = "own"`` leaves that out). Advantages by
+decision-point GAE, then a PPO update (lr, clip 0.2, GAE lambda 0.95, gamma 0.99, max
+grad norm 1, target KL 0.02).
 The guidance graph stays uniform (the warm-up setting of the seed paper). With
 ``[train] shield = "nvcs" | "nacs"`` a naive shield takes Causal PIBT's place (ablation).
 """
@@ -89,10 +90,11 @@ class Rollout:
 
 def rollout(
     map_: Map, model: str, agents: int, steps: int, seed: int, policy: AgentPolicy,
-    w: np.ndarray, gen: torch.Generator, shield: str = "causal_pibt",
+    w: np.ndarray, gen: torch.Generator, shield: str = "causal_pibt", reward: str = "shared",
 ) -> Rollout:  # fmt: skip
     """Run ``shield`` (Causal PIBT, or a naive shield) under guidance ``w`` with the
-    sampling policy for ``steps`` timesteps, recording all."""
+    sampling policy for ``steps`` timesteps, recording all; ``reward`` "shared" adds the
+    mean reward of the agents in each one's 5x5 view (the seed's), "own" does not."""
     start = time.perf_counter()
     heuristic, distance = rollout_tables(map_, model, w)
     world = World(map_, model, agents, seed=seed)
@@ -130,7 +132,7 @@ def rollout(
         states = 4 * world.pos + world.ori if world.model.rotates else world.pos
         progress = before - table[row, states]  # dist to the goal held at t
         own = -1.0 + progress
-        rewards[t] = shared_rewards(own, *neighbours(world, 2))
+        rewards[t] = shared_rewards(own, *neighbours(world, 2)) if reward == "shared" else own
     with torch.no_grad():
         last = policy.critic(*as_tensors(policy.inputs(world, planner))).numpy()
     seconds = time.perf_counter() - start
@@ -159,24 +161,26 @@ def rollout_tables(map_: Map, model: str, w: np.ndarray) -> tuple[HeuristicTable
 
 def collect(
     map_: Map, model: str, agents: int, steps: int, seeds: list[int], policy: AgentPolicy,
-    w: np.ndarray, gen: torch.Generator, shield: str = "causal_pibt", map_fn: Callable = map,
+    w: np.ndarray, gen: torch.Generator, shield: str = "causal_pibt", reward: str = "shared",
+    map_fn: Callable = map,
 ) -> tuple[list[Rollout], float]:  # fmt: skip
     """One rollout per seed and the wall time they took. A single rollout samples from the
     run's generator ``gen`` here; several each sample from a generator of their own seed,
     so they can run in ``map_fn``'s processes and do not depend on how many there are."""
     start = time.perf_counter()
     if len(seeds) == 1:
-        rolls = [rollout(map_, model, agents, steps, seeds[0], policy, w, gen, shield)]
+        rolls = [rollout(map_, model, agents, steps, seeds[0], policy, w, gen, shield, reward)]
     else:
-        job = functools.partial(_seeded_rollout, map_, model, agents, steps, policy, w, shield)
+        job = functools.partial(_seeded_rollout, map_, model, agents, steps, policy, w, shield,
+                                reward)  # fmt: skip
         rolls = list(map_fn(job, seeds))
     return rolls, time.perf_counter() - start
 
 
-def _seeded_rollout(map_, model, agents, steps, policy, w, shield, seed) -> Rollout:
+def _seeded_rollout(map_, model, agents, steps, policy, w, shield, reward, seed) -> Rollout:
     torch.set_num_threads(1)  # also in a pool's worker
     gen = torch.Generator().manual_seed(seed)
-    return rollout(map_, model, agents, steps, seed, policy, w, gen, shield)
+    return rollout(map_, model, agents, steps, seed, policy, w, gen, shield, reward)
 
 
 def _pad_neighbours(index: list[np.ndarray], valid: list[np.ndarray]) -> tuple[np.ndarray, ...]:
@@ -284,7 +288,7 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     with _process_map(spec.workers) as map_fn:
         for it in range(start_it, iterations):
             rolls, seconds = collect(map_, model, agents, steps, _rollout_seeds(spec, it), policy,
-                                     w, gen, spec.shield, map_fn)  # fmt: skip
+                                     w, gen, spec.shield, spec.reward, map_fn)  # fmt: skip
             t0 = time.perf_counter()
             metrics = agent_update(policy, optimizer, rolls, config, gen)
             row = {
@@ -353,7 +357,7 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
                 guide_metrics["guidance/charts/throughput"] = float(returns.mean())
                 w = net.mean_costs(features, map_)  # the graph the agent is deployed with
             rolls, _ = collect(map_, model, agents, steps, _rollout_seeds(spec, it), policy, w,
-                               gen, map_fn=map_fn)  # fmt: skip
+                               gen, reward=spec.reward, map_fn=map_fn)  # fmt: skip
             agent_metrics = agent_update(policy, agent_opt, rolls, config, gen)
             row = {
                 "iteration": it + 1,

@@ -50,7 +50,7 @@ from sjrl.learn.ppo import (
     shared_rewards,
 )
 from sjrl.runner import START_METHOD
-from sjrl.scenario import Scenario
+from sjrl.scenario import REWARDS, Scenario
 from sjrl.world import World
 
 
@@ -95,6 +95,9 @@ def rollout(
     """Run ``shield`` (Causal PIBT, or a naive shield) under guidance ``w`` with the
     sampling policy for ``steps`` timesteps, recording all; ``reward`` "shared" adds the
     mean reward of the agents in each one's 5x5 view (the seed's), "own" does not."""
+    if reward not in REWARDS:
+        raise ValueError(f"reward must be one of {', '.join(REWARDS)}, got {reward!r}")
+    share = reward == "shared"
     start = time.perf_counter()
     heuristic, distance = rollout_tables(map_, model, w)
     world = World(map_, model, agents, seed=seed)
@@ -132,7 +135,7 @@ def rollout(
         states = 4 * world.pos + world.ori if world.model.rotates else world.pos
         progress = before - table[row, states]  # dist to the goal held at t
         own = -1.0 + progress
-        rewards[t] = shared_rewards(own, *neighbours(world, 2)) if reward == "shared" else own
+        rewards[t] = shared_rewards(own, *neighbours(world, 2)) if share else own
     with torch.no_grad():
         last = policy.critic(*as_tensors(policy.inputs(world, planner))).numpy()
     seconds = time.perf_counter() - start

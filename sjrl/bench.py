@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from sjrl import grid
-from sjrl.guidance import HeuristicTable, resolve
+from sjrl.guidance import GuidanceError, HeuristicTable, resolve
 from sjrl.planners import make_planner
 from sjrl.world import World
 
@@ -322,20 +322,14 @@ def learning_suite(args) -> list[dict]:
 
 
 def _headroom_guidance(spec: str, map_: grid.Map) -> np.ndarray:
-    """``--headroom-guidance``: a guidance string as in a scenario, or a checkpoint's graph."""
+    """``--headroom-guidance``: a guidance string as in a scenario (a checkpoint too)."""
     from sjrl.cli import UsageError
-
-    if spec in ("uniform", "expert") or spec.endswith(".npy"):
-        return resolve(spec, map_)
-    from sjrl.learn.checkpoint import CheckpointError, load
+    from sjrl.runner import resolve_guidance
 
     try:
-        graph = load(spec, map_, "r2").guidance
-    except CheckpointError as err:
+        return resolve_guidance(spec, map_, "r2")
+    except GuidanceError as err:
         raise UsageError(f"--headroom-guidance: {err}") from None
-    if graph is None:
-        raise UsageError(f"--headroom-guidance: checkpoint {spec} holds no guidance graph")
-    return graph
 
 
 def headroom_suite(args) -> list[dict]:

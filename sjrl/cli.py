@@ -328,6 +328,12 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
         metavar="METHOD=PATH",
         help="use this checkpoint for a method (repeatable)",
     )
+    p.add_argument(
+        "--graph",
+        metavar="GUIDANCE",
+        help="run every method under this graph instead of its own: uniform, expert, a .npy "
+        "file or a checkpoint (its graph); learned methods keep their agent policies",
+    )
     p.add_argument("--steps", type=int, metavar="T", help="override [run] steps")
     p.add_argument("--num-seeds", type=int, metavar="N", help="run seeds 0..N-1")
     p.add_argument("--json", metavar="PATH", help="write the curves as JSON")
@@ -521,9 +527,14 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from sjrl import evaluate
-    from sjrl.scenario import load_scenario
+    from sjrl.scenario import ScenarioError, load_scenario
 
     scenario = load_scenario(args.scenario).with_overrides(steps=args.steps, seeds=args.num_seeds)
+    if args.graph is not None:
+        try:
+            scenario = evaluate.under_graph(scenario.with_overrides(guidance=args.graph))
+        except ScenarioError as err:
+            raise UsageError(f"--graph: {err.reason}") from None
     explicit = {}
     for item in args.checkpoint:
         method, sep, path = item.partition("=")

@@ -7,6 +7,11 @@ standard deviations, and per method the wait heatmap and mean pairwise distance 
 the scenario's own agent count. Every method runs the same seeds (the same starts and
 tasks), so each learned method's gain over NORL is also given paired: the mean and
 standard error of its per-seed differences, which say whether a gain is established.
+
+Under ``sjrl eval --graph G`` every method runs on one graph G (the scenario's
+``[planner] guidance`` with ``checkpoint_graph = false``): NORL is then G alone and each
+learned method its agent policy on G, which splits a method's gain into its graph's part
+and its agent policy's.
 """
 
 from __future__ import annotations
@@ -41,6 +46,13 @@ def find_checkpoints(folder: Path, scenario: Scenario) -> dict[str, Path]:
         ):
             found[method] = meta_path.with_suffix("")
     return found
+
+
+def under_graph(scenario: Scenario) -> Scenario:
+    """The scenario with every method on its ``[planner] guidance``: checkpoints give
+    their agent policies only."""
+    planner = dataclasses.replace(scenario.planner, checkpoint_graph=False)
+    return dataclasses.replace(scenario, planner=planner)
 
 
 def variant(scenario: Scenario, method: str, agents: int, checkpoint: Path | None) -> Scenario:
@@ -111,6 +123,8 @@ def run_eval(
         "steps": scenario.run.steps,
         "seeds": list(scenario.run.seeds),
         "checkpoints": {m: None if c is None else str(c) for m, c in methods.items()},
+        # None: each method on its checkpoint's graph (NORL on the scenario's guidance).
+        "graph": None if scenario.planner.checkpoint_graph else str(scenario.planner.guidance),
         "skipped_agents": [n for n in agent_counts if n > free],
         "curves": curves,
     }
@@ -137,6 +151,8 @@ def format_table(document: dict[str, Any]) -> str:
     widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
     lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
+    if document.get("graph") is not None:
+        lines.insert(0, f"every method under the graph {document['graph']}")
     mpd = ", ".join(
         f"{m} {document['curves'][m][-1]['mpd']['mean']:.2f}" for m in methods if counts
     )
@@ -169,7 +185,8 @@ def plot(document: dict[str, Any], path: str | Path) -> Path:
         ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=method.upper())
     ax.set_xlabel("agents")
     ax.set_ylabel("throughput (goals per timestep)")
-    ax.set_title(f"{document['scenario']}: {document['model']}, {document['steps']} steps")
+    graph = "" if document.get("graph") is None else f", graph {Path(document['graph']).name}"
+    ax.set_title(f"{document['scenario']}: {document['model']}, {document['steps']} steps{graph}")
     ax.grid(alpha=0.3)
     ax.legend()
     path = Path(path)

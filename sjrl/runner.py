@@ -23,11 +23,11 @@ import numpy as np
 
 import sjrl
 from sjrl.grid import Map, load_map
-from sjrl.guidance import HeuristicTable, cost_digest, resolve
+from sjrl.guidance import GuidanceError, HeuristicTable, cost_digest, resolve
 from sjrl.kinematics import get_model
 from sjrl.metrics import mean_pairwise_distance, seed_stats
 from sjrl.planners import make_planner
-from sjrl.scenario import Scenario, check_agents_fit
+from sjrl.scenario import GUIDANCE_NAMED, Scenario, check_agents_fit
 from sjrl.world import World
 
 CACHE_ENV = "SJRL_CACHE_DIR"
@@ -86,8 +86,7 @@ def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
     start = time.perf_counter()
     grid_map = load_map(scenario.map.spec())
     check_agents_fit(scenario, grid_map.num_vertices)
-    # Scenario paths are resolved already, so no base folder is needed here.
-    guidance = resolve(str(scenario.planner.guidance), grid_map)
+    guidance = resolve_guidance(scenario.planner.guidance, grid_map, scenario.model)
     policy = None
     if scenario.planner.checkpoint is not None:
         from sjrl.learn.train import load_trained  # torch only for learned planners
@@ -95,7 +94,7 @@ def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
         trained_guidance, policy = load_trained(
             scenario.planner.checkpoint, grid_map, scenario.model
         )
-        if trained_guidance is not None:
+        if trained_guidance is not None and scenario.planner.checkpoint_graph:
             guidance = trained_guidance
     if scenario.execution.mode == "physics":
         # Robot and disturbance settings that only make sense together fail here, early.
@@ -116,6 +115,24 @@ def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
         prepare_s=time.perf_counter() - start,
         policy=policy,
     )
+
+
+def resolve_guidance(spec: str | Path, grid_map: Map, model: str) -> np.ndarray:
+    """The graph ``[planner] guidance`` names: "uniform", "expert", a .npy file, or a
+    checkpoint's trained graph (anything else; read with torch). Paths are taken as they
+    are: a scenario's are resolved already. GuidanceError for a checkpoint that does not
+    fit or holds no graph."""
+    if spec in GUIDANCE_NAMED or str(spec).endswith(".npy"):
+        return resolve(str(spec), grid_map)
+    from sjrl.learn.checkpoint import CheckpointError, load
+
+    try:
+        graph = load(spec, grid_map, model).guidance
+    except CheckpointError as err:
+        raise GuidanceError(str(err)) from None
+    if graph is None:
+        raise GuidanceError(f"checkpoint {spec} holds no guidance graph, only an agent policy")
+    return graph
 
 
 def _warm_up(scenario: Scenario, grid_map: Map, guidance: np.ndarray, heuristic, policy) -> None:

@@ -49,6 +49,7 @@ DEFAULT_MODEL = "r2"
 DEFAULT_STEPS = 512
 TASKS_UNIFORM = "uniform"
 GUIDANCE_NAMED = ("uniform", "expert")
+GUIDANCE_CHOICES = '"uniform", "expert", a .npy file or a checkpoint (its trained graph)'
 EXECUTION_MODES = ("grid", "physics")
 DISPATCH_MODES = ("adg", "timed")
 DEFAULT_LEAD = 10
@@ -92,7 +93,7 @@ TABLES: dict[str, tuple[str, ...]] = {
     "map": ("file", "generator"),
     "agents": ("count", "tasks"),
     "model": ("name",),
-    "planner": ("name", "guidance", "checkpoint"),
+    "planner": ("name", "guidance", "checkpoint", "checkpoint_graph"),
     "run": ("steps", "seeds", "jobs"),
     "execution": ("mode", "dispatch", "lead"),
     "robot": ("preset", "fidelity", "merge_forward", *ROBOT_NUMBERS),
@@ -309,25 +310,37 @@ class PlannerSpec:
     """The planner, its guidance graph and (for learned planners) its checkpoint."""
 
     name: str = "causal_pibt"
-    # "uniform", "expert" or the resolved path of a .npy array w[V, 5].
+    # "uniform", "expert", the resolved path of a .npy array w[V, 5], or of a checkpoint
+    # whose trained graph to use (models/policies/NAME).
     guidance: str | Path = "uniform"
     checkpoint: Path | None = None
+    # Whether the checkpoint's trained graph (if it has one) replaces `guidance`; false
+    # takes only its agent policy, e.g. to run one method's agent on another's graph.
+    checkpoint_graph: bool = True
 
     def __post_init__(self) -> None:
         _choice(self.name, tuple(PLANNERS), "planner", "name")
         if isinstance(self.guidance, Path):
-            if self.guidance.suffix != ".npy":
+            if self.guidance.suffix == ".npy":
+                _existing_file(self.guidance, "planner", "guidance", "guidance file")
+            elif not self.guidance.with_suffix(".json").is_file():
                 raise ScenarioError(
-                    f"a guidance file must be a .npy array, got {self.guidance}",
+                    f"neither a .npy array nor a checkpoint (models/policies/NAME): "
+                    f"{self.guidance}",
                     table="planner",
                     key="guidance",
                 )
-            _existing_file(self.guidance, "planner", "guidance", "guidance file")
         elif self.guidance not in GUIDANCE_NAMED:
             raise ScenarioError(
-                f'must be "uniform", "expert" or a path to a .npy file, got {_show(self.guidance)}',
+                f"must be {GUIDANCE_CHOICES}, got {_show(self.guidance)}",
                 table="planner",
                 key="guidance",
+            )
+        if not isinstance(self.checkpoint_graph, bool):
+            raise ScenarioError(
+                f"must be true or false, got {_show(self.checkpoint_graph)}",
+                table="planner",
+                key="checkpoint_graph",
             )
         if self.checkpoint is not None:
             if self.name not in CHECKPOINT_PLANNERS:
@@ -666,6 +679,7 @@ class Scenario:
                 "name": self.planner.name,
                 "guidance": text(self.planner.guidance),
                 "checkpoint": text(self.planner.checkpoint),
+                "checkpoint_graph": self.planner.checkpoint_graph,
             },
             "run": {"steps": self.run.steps, "seeds": list(self.run.seeds), "jobs": self.run.jobs},
             "execution": {
@@ -713,9 +727,7 @@ def _guidance_value(value: Any, base_dir: Path) -> str | Path:
         return value
     if not value:
         raise ScenarioError(
-            'must be "uniform", "expert" or a path to a .npy file, got ""',
-            table="planner",
-            key="guidance",
+            f'must be {GUIDANCE_CHOICES}, got ""', table="planner", key="guidance"
         )
     return base_dir / value
 
@@ -811,6 +823,7 @@ def _parse(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenar
         name=_string(get("planner", "name", _default_planner(model)), "planner", "name"),
         guidance=_guidance_value(get("planner", "guidance", "uniform"), base_dir),
         checkpoint=optional_path("planner", "checkpoint"),
+        checkpoint_graph=get("planner", "checkpoint_graph", True),
     )
     run = RunSpec(
         steps=get("run", "steps", DEFAULT_STEPS),

@@ -12,6 +12,7 @@ import pytest
 from sjrl import cli
 from sjrl.grid import Map, generate
 from sjrl.guidance import HeuristicTable, uniform
+from sjrl.guidance import expert as guidance_expert
 from sjrl.learn import checkpoint as ckpt
 from sjrl.learn.policy import AgentPolicy, LearnedCausalPIBT
 from sjrl.learn.train import load_trained, train
@@ -343,3 +344,69 @@ def test_own_reward_leaves_out_the_neighbours():
     # -1 plus whole timesteps of progress; the shared reward adds means over neighbours.
     assert np.array_equal(own.rewards, np.round(own.rewards)) and own.rewards.max() <= 0
     assert not np.array_equal(shared.rewards, np.round(shared.rewards))
+
+
+def _graph_checkpoint(folder: Path, map_: Map, method: str = "serl", agent_state=None) -> Path:
+    """A checkpoint with a guidance graph of random costs (and an agent policy if given)."""
+    meta = {"method": method, "map": map_.name, "map_digest": map_.digest(), "model": "r2"}
+    costs = np.random.default_rng(1).uniform(1.0, 10.0, (map_.num_vertices, 5))
+    graph = np.where(np.isinf(uniform(map_)), np.inf, costs)
+    stem = folder / f"{method}-graph"
+    ckpt.save(stem, ckpt.Checkpoint(meta, agent_state=agent_state, guidance=graph))
+    return stem
+
+
+def test_guidance_may_name_a_checkpoints_graph(sarl, tmp_path):
+    from sjrl.guidance import GuidanceError
+    from sjrl.runner import prepare, resolve_guidance
+
+    m = generate("warehouse:rows=1,cols=2")
+    stem = _graph_checkpoint(tmp_path, m)
+    graph = ckpt.load(stem).guidance
+    assert np.array_equal(resolve_guidance(stem, m, "r2"), graph)
+    assert np.array_equal(resolve_guidance("uniform", m, "r2"), uniform(m))
+    with pytest.raises(GuidanceError, match="holds no guidance graph"):
+        resolve_guidance(sarl["out"], m, "r2")  # an agent policy only
+    with pytest.raises(GuidanceError, match="trained for model 'r2', not 'robust'"):
+        resolve_guidance(stem, m, "robust")
+    scen = tmp_path / "g.toml"
+    scen.write_text(SCENARIO.format(method="sarl") + f'[planner]\nguidance = "{stem}"\n')
+    assert load_scenario(scen).planner.guidance == stem
+    assert np.array_equal(prepare(load_scenario(scen), warm_up=False).guidance, graph)
+
+
+def test_checkpoint_graph_false_keeps_the_scenarios_guidance(tmp_path):
+    from sjrl.learn.networks import AgentNet
+    from sjrl.runner import prepare
+
+    m = generate("warehouse:rows=1,cols=2")
+    stem = _graph_checkpoint(tmp_path, m, "sjrl", AgentNet().state_dict())
+    scen = tmp_path / "j.toml"
+    planner = f'[planner]\nname = "sjrl"\nguidance = "expert"\ncheckpoint = "{stem}"\n'
+    for own_graph, expected in ((True, ckpt.load(stem).guidance), (False, guidance_expert(m))):
+        scen.write_text(SCENARIO.format(method="sjrl") + planner +
+                        f"checkpoint_graph = {str(own_graph).lower()}\n")  # fmt: skip
+        setup = prepare(load_scenario(scen), warm_up=False)
+        assert np.array_equal(setup.guidance, expected) and setup.policy is not None
+
+
+def test_eval_under_one_graph(sarl, capsys, tmp_path):
+    m = generate("warehouse:rows=1,cols=2")
+    folder = sarl["out"].parent
+    stem = _graph_checkpoint(tmp_path, m)
+    scen, own, under = write(tmp_path), tmp_path / "own.json", tmp_path / "under.json"
+    common = ["eval", str(scen), "--checkpoints", str(folder), "--checkpoint", f"serl={stem}",
+              "--agents", "6", "--num-seeds", "2", "--quiet"]  # fmt: skip
+    assert cli.main([*common, "--json", str(own)]) == 0, capsys.readouterr().err
+    assert cli.main([*common, "--graph", str(stem), "--json", str(under)]) == 0
+    own_doc, under_doc = (json.loads(p.read_text()) for p in (own, under))
+
+    def per_seed(document, method):
+        return document["curves"][method][0]["throughput"]["per_seed"]
+
+    assert own_doc["graph"] is None and under_doc["graph"] == str(stem)
+    # Under SERL's graph NORL is SERL, and SERL (no agent policy) is NORL: gain 0.
+    assert per_seed(under_doc, "norl") == per_seed(own_doc, "serl")
+    assert under_doc["curves"]["serl"][0]["gain_over_norl"] == {"mean": 0.0, "sem": 0.0}
+    assert cli.main(["eval", str(scen), "--graph", "w.txt", "--quiet"]) == 2
+    assert "--graph: neither a .npy array nor a checkpoint" in capsys.readouterr().err

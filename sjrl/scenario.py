@@ -324,9 +324,10 @@ class PlannerSpec:
             if self.guidance.suffix == ".npy":
                 _existing_file(self.guidance, "planner", "guidance", "guidance file")
             elif not self.guidance.with_suffix(".json").is_file():
+                state = "not found" if not self.guidance.exists() else "not a checkpoint"
                 raise ScenarioError(
-                    f"neither a .npy array nor a checkpoint (models/policies/NAME): "
-                    f"{self.guidance}",
+                    f"{state}: {self.guidance} (a .npy array or a checkpoint "
+                    "models/policies/NAME)",
                     table="planner",
                     key="guidance",
                 )

@@ -408,5 +408,5 @@ def test_eval_under_one_graph(sarl, capsys, tmp_path):
     # Under SERL's graph NORL is SERL, and SERL (no agent policy) is NORL: gain 0.
     assert per_seed(under_doc, "norl") == per_seed(own_doc, "serl")
     assert under_doc["curves"]["serl"][0]["gain_over_norl"] == {"mean": 0.0, "sem": 0.0}
-    assert cli.main(["eval", str(scen), "--graph", "w.txt", "--quiet"]) == 2
-    assert "--graph: neither a .npy array nor a checkpoint" in capsys.readouterr().err
+    assert cli.main(["eval", str(scen), "--graph", str(tmp_path), "--quiet"]) == 2
+    assert f"--graph: not a checkpoint: {tmp_path}" in capsys.readouterr().err

@@ -387,7 +387,7 @@ def scenario_with(directory: Path, table: str, body: str) -> Path:
         ("model", "name = 1", "[model] name: must be a string, got 1"),
         ("planner", 'name = "astar"', "[planner] name: must be one of causal_pibt, nvcs, nacs, "),
         ("planner", 'guidance = ""', '[planner] guidance: must be "uniform", "expert", a .npy'),
-        ("planner", 'guidance = "w.txt"', "[planner] guidance: neither a .npy array nor a"),
+        ("planner", 'guidance = "w.txt"', "[planner] guidance: not found: "),
         ("planner", 'checkpoint_graph = "no"', '[planner] checkpoint_graph: must be true or false'),
         ("planner", "checkpoint = false", "[planner] checkpoint: must be a string, got false"),
         ("run", "steps = 0", "[run] steps: must be a positive integer, got 0"),

@@ -64,11 +64,14 @@ class Setup:
     """What every seed of a scenario shares: the map, guidance and heuristic table.
 
     ``heuristic_s`` is the time spent computing the table at construction (0 when it was
-    read from the cache, then ``heuristic_cached`` is True).
+    read from the cache, then ``heuristic_cached`` is True). ``guidance_source`` names
+    where ``guidance`` came from: ``[planner] guidance``, or the checkpoint whose trained
+    graph replaced it.
     """
 
     map: Map
     guidance: np.ndarray
+    guidance_source: str
     heuristic: HeuristicTable
     heuristic_s: float
     heuristic_cached: bool
@@ -87,6 +90,7 @@ def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
     grid_map = load_map(scenario.map.spec())
     check_agents_fit(scenario, grid_map.num_vertices)
     guidance = resolve_guidance(scenario.planner.guidance, grid_map, scenario.model)
+    guidance_source = str(scenario.planner.guidance)
     policy = None
     if scenario.planner.checkpoint is not None:
         from sjrl.learn.train import load_trained  # torch only for learned planners
@@ -95,7 +99,7 @@ def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
             scenario.planner.checkpoint, grid_map, scenario.model
         )
         if trained_guidance is not None and scenario.planner.checkpoint_graph:
-            guidance = trained_guidance
+            guidance, guidance_source = trained_guidance, str(scenario.planner.checkpoint)
     if scenario.execution.mode == "physics":
         # Robot and disturbance settings that only make sense together fail here, early.
         from physics.executor import settings
@@ -109,6 +113,7 @@ def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
     return Setup(
         map=grid_map,
         guidance=guidance,
+        guidance_source=guidance_source,
         heuristic=heuristic,
         heuristic_s=heuristic_s,
         heuristic_cached=heuristic.from_cache,
@@ -322,7 +327,7 @@ def describe(scenario: Scenario, setup: Setup) -> dict[str, Any]:
         "free_cells": m.num_vertices,
         "model": scenario.model,
         "planner": scenario.planner.name,
-        "guidance": str(scenario.planner.guidance),
+        "guidance": setup.guidance_source,
         "guidance_digest": cost_digest(setup.guidance),
         "tasks": str(scenario.agents.tasks),
         "agents": scenario.agents.count,

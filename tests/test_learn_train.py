@@ -383,11 +383,13 @@ def test_checkpoint_graph_false_keeps_the_scenarios_guidance(tmp_path):
     stem = _graph_checkpoint(tmp_path, m, "sjrl", AgentNet().state_dict())
     scen = tmp_path / "j.toml"
     planner = f'[planner]\nname = "sjrl"\nguidance = "expert"\ncheckpoint = "{stem}"\n'
-    for own_graph, expected in ((True, ckpt.load(stem).guidance), (False, guidance_expert(m))):
+    cases = ((True, ckpt.load(stem).guidance, str(stem)), (False, guidance_expert(m), "expert"))
+    for own_graph, expected, source in cases:
         scen.write_text(SCENARIO.format(method="sjrl") + planner +
                         f"checkpoint_graph = {str(own_graph).lower()}\n")  # fmt: skip
         setup = prepare(load_scenario(scen), warm_up=False)
         assert np.array_equal(setup.guidance, expected) and setup.policy is not None
+        assert setup.guidance_source == source  # what the run summary's "guidance" names
 
 
 def test_eval_under_one_graph(sarl, capsys, tmp_path):

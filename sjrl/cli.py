@@ -335,7 +335,12 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
         "file or a checkpoint (its graph); learned methods keep their agent policies",
     )
     p.add_argument("--steps", type=int, metavar="T", help="override [run] steps")
-    p.add_argument("--num-seeds", type=int, metavar="N", help="run seeds 0..N-1")
+    seeds = p.add_mutually_exclusive_group()
+    seeds.add_argument(
+        "--seeds", type=int, nargs="+", metavar="S",
+        help="the seeds to run, e.g. --seeds $(seq 5000 5127) for seeds no training used",
+    )  # fmt: skip
+    seeds.add_argument("--num-seeds", type=int, metavar="N", help="run seeds 0..N-1")
     p.add_argument("--json", metavar="PATH", help="write the curves as JSON")
     p.add_argument("--png", metavar="PATH.png", help="draw throughput against agents")
     p.add_argument("--heatmaps", metavar="DIR", help="wait heatmap per method (scenario agents)")
@@ -529,7 +534,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from sjrl import evaluate
     from sjrl.scenario import ScenarioError, load_scenario
 
-    scenario = load_scenario(args.scenario).with_overrides(steps=args.steps, seeds=args.num_seeds)
+    seeds = args.seeds if args.seeds is not None else args.num_seeds
+    scenario = load_scenario(args.scenario).with_overrides(steps=args.steps, seeds=seeds)
     if args.graph is not None:
         try:
             scenario = evaluate.under_graph(scenario.with_overrides(guidance=args.graph))

@@ -167,6 +167,19 @@ def test_eval_curve_finds_checkpoints_by_map_and_model(sarl, capsys, tmp_path):
     assert "gain_over_norl" not in document["curves"]["norl"][0]
 
 
+def test_eval_runs_the_seeds_it_is_given(capsys, tmp_path):
+    scen, doc = write(tmp_path), tmp_path / "s.json"
+    code = cli.main(["eval", str(scen), "--methods", "norl", "--agents", "4",
+                     "--seeds", "7", "3", "--json", str(doc), "--quiet"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    document = json.loads(doc.read_text())
+    assert document["seeds"] == [7, 3]
+    assert len(document["curves"]["norl"][0]["throughput"]["per_seed"]) == 2
+    # One way to name the seeds, not two.
+    assert cli.main(["eval", str(scen), "--seeds", "1", "--num-seeds", "2"]) != 0
+    assert "not allowed with" in capsys.readouterr().err
+
+
 def test_paired_gain_is_the_mean_and_standard_error_of_per_seed_differences():
     from sjrl.evaluate import format_table, paired_gain
 

@@ -105,17 +105,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     )
     g = p.add_argument_group("scenario overrides")
     g.add_argument("--agents", type=int, metavar="N", help="number of agents ([agents] count)")
-    seeds = g.add_mutually_exclusive_group()
-    seeds.add_argument(
-        "--seeds",
-        type=int,
-        nargs="+",
-        metavar="S",
-        help="the seeds to run, e.g. --seeds 0 1 2 ([run] seeds)",
-    )
-    seeds.add_argument(
-        "--num-seeds", type=int, metavar="N", help="run seeds 0..N-1 (instead of --seeds)"
-    )
+    _add_seed_flags(g, "e.g. --seeds 0 1 2 ([run] seeds)")
     g.add_argument("--steps", type=int, metavar="T", help="timesteps per seed ([run] steps)")
     g.add_argument(
         "--map",
@@ -302,6 +292,21 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_train)
 
 
+def _add_seed_flags(parser, example: str) -> None:
+    """``--seeds S ...`` or ``--num-seeds N`` (seeds 0..N-1), not both; read by _seeds."""
+    seeds = parser.add_mutually_exclusive_group()
+    seeds.add_argument("--seeds", type=int, nargs="+", metavar="S",
+                       help=f"the seeds to run, {example}")  # fmt: skip
+    seeds.add_argument(
+        "--num-seeds", type=int, metavar="N", help="run seeds 0..N-1 (instead of --seeds)"
+    )
+
+
+def _seeds(args: argparse.Namespace) -> list[int] | int | None:
+    """The seeds override of _add_seed_flags: a list, a count, or None for the scenario's."""
+    return args.seeds if args.seeds is not None else args.num_seeds
+
+
 def _add_eval(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "eval",
@@ -335,12 +340,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
         "file or a checkpoint (its graph); learned methods keep their agent policies",
     )
     p.add_argument("--steps", type=int, metavar="T", help="override [run] steps")
-    seeds = p.add_mutually_exclusive_group()
-    seeds.add_argument(
-        "--seeds", type=int, nargs="+", metavar="S",
-        help="the seeds to run, e.g. --seeds $(seq 5000 5127) for seeds no training used",
-    )  # fmt: skip
-    seeds.add_argument("--num-seeds", type=int, metavar="N", help="run seeds 0..N-1")
+    _add_seed_flags(p, "e.g. --seeds $(seq 5000 5127), seeds no training used")
     p.add_argument("--json", metavar="PATH", help="write the curves as JSON")
     p.add_argument("--png", metavar="PATH.png", help="draw throughput against agents")
     p.add_argument("--heatmaps", metavar="DIR", help="wait heatmap per method (scenario agents)")
@@ -370,7 +370,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = default_scenario() if args.scenario is None else load_scenario(args.scenario)
     scenario = scenario.with_overrides(
         agents=args.agents,
-        seeds=args.seeds if args.seeds is not None else args.num_seeds,
+        seeds=_seeds(args),
         steps=args.steps,
         map=args.map,
         model=args.model,
@@ -534,8 +534,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from sjrl import evaluate
     from sjrl.scenario import ScenarioError, load_scenario
 
-    seeds = args.seeds if args.seeds is not None else args.num_seeds
-    scenario = load_scenario(args.scenario).with_overrides(steps=args.steps, seeds=seeds)
+    scenario = load_scenario(args.scenario).with_overrides(steps=args.steps, seeds=_seeds(args))
     if args.graph is not None:
         try:
             scenario = evaluate.under_graph(scenario.with_overrides(guidance=args.graph))

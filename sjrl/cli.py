@@ -292,7 +292,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_train)
 
 
-def _add_seed_flags(parser, example: str) -> None:
+def _add_seed_flags(parser: argparse._ActionsContainer, example: str) -> None:
     """``--seeds S ...`` or ``--num-seeds N`` (seeds 0..N-1), not both; read by _seeds."""
     seeds = parser.add_mutually_exclusive_group()
     seeds.add_argument("--seeds", type=int, nargs="+", metavar="S",

@@ -1,10 +1,15 @@
 """Physical execution of sjrl plans in MuJoCo.
 
-Everything that needs ``mujoco`` or ``ruckig`` lives here; ``physics`` imports ``sjrl``,
-never the reverse (``sjrl.cli`` reaches it through one lazy import). Modules:
+Installed as ``sjrl.physics`` (the build configuration maps this folder there).
+Everything that needs ``mujoco`` or ``ruckig`` lives here. The core reaches it in two
+ways only: ``sjrl.physics.params`` (plain parameter dataclasses, no mujoco) sits at the
+bottom of the layers and is read by the scenario checker; ``sjrl.runner`` imports the
+executor lazily when a scenario asks for physical execution and hands it RobotParams
+and DisturbanceParams, never a Scenario. Modules:
 
-- ``robot``: robot parameters and presets, MJCF assembly of a fleet on a map (MjSpec),
-  vectorised pose / velocity / wheel-speed / contact access.
+- ``params``: robot parameters and presets, disturbance parameters and levels.
+- ``robot``: MJCF assembly of a fleet on a map (MjSpec), vectorised pose / velocity /
+  wheel-speed / contact access.
 - ``motion``: ruckig motion primitives (forward k cells, rotate +-90 deg), a vectorised
   reference for N robots and the tracking controller that turns it into wheel speeds.
 - ``adg``, ``executor``, ``disturbances``, ``safety``, ``record``: the Action Dependency

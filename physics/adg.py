@@ -176,6 +176,36 @@ class ADG:
         return value) marks agents standing on their goal at t+1; only a move can do that.
         ValueError for inconsistent input, vertex collisions and swaps.
         """
+        v0, v1, o0, o1, reached = self._step_arrays(
+            v_before, v_after, o_before, o_after, goal_reached
+        )
+        self._check_continuation(t, v0, o0)
+        self._check_arrival(t, v0, v1, reached)
+        moved = v1 != v0
+        acting = np.flatnonzero(moved | (o1 != o0))  # agents in increasing order
+
+        first = self._n
+        ids = self._write_nodes(t, acting, moved, v0, v1, o1, reached)
+        self._link_type1(acting, ids)
+        mv = ids[moved[acting]]
+        p2 = self._link_type2(mv, acting[moved[acting]], v0, v1)
+        self._n = first + acting.size
+        self._find_cycles(mv, p2, first, t)
+
+        self._pos = v1.copy()
+        self._ori = o1.copy()
+        self.horizon = t + 1
+        return ids.tolist()
+
+    def _step_arrays(
+        self,
+        v_before: np.ndarray,
+        v_after: np.ndarray,
+        o_before: np.ndarray,
+        o_after: np.ndarray,
+        goal_reached: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``add_timestep``'s arguments as [N] arrays (int64, the last bool)."""
         n = self.num_agents
         v0, v1, o0, o1 = (
             np.asarray(x, dtype=np.int64) for x in (v_before, v_after, o_before, o_after)
@@ -185,6 +215,10 @@ class ADG:
                         ("o_after", o1), ("goal_reached", reached)):  # fmt: skip
             if x.shape != (n,):
                 raise ValueError(f"ADG.add_timestep: {name} must have shape ({n},), got {x.shape}")
+        return v0, v1, o0, o1, reached
+
+    def _check_continuation(self, t: int, v0: np.ndarray, o0: np.ndarray) -> None:
+        """``t`` is the horizon and starts from the committed vertices and orientations."""
         if t != self.horizon:
             raise ValueError(f"ADG.add_timestep: expected timestep {self.horizon}, got {t}")
         if not np.array_equal(v0, self._pos):
@@ -199,24 +233,39 @@ class ADG:
                 f"ADG.add_timestep: agent {i} is committed with o={self._ori[i]} "
                 f"but o_before says o={o0[i]} at t={t}"
             )
+
+    def _check_arrival(self, t: int, v0: np.ndarray, v1: np.ndarray, reached: np.ndarray) -> None:
+        """The vertices at t+1 are real and distinct, and only movers reach their goal."""
         if v1.min(initial=0) < 0:
             raise ValueError(f"ADG.add_timestep: negative vertex in v_after at t={t}")
-        if np.unique(v1).size != n:
+        if np.unique(v1).size != self.num_agents:
             order = np.argsort(v1, kind="stable")
             k = int(np.flatnonzero(v1[order][1:] == v1[order][:-1])[0])
             i, j = sorted((int(order[k]), int(order[k + 1])))
             raise ValueError(
                 f"vertex collision: agents {i} and {j} both at {self._cell(v1[i])} at t={t + 1}"
             )
-        moved = v1 != v0
-        acting = np.flatnonzero(moved | (o1 != o0))  # agents in increasing order
-        bad_goal = reached & ~moved
+        bad_goal = reached & (v1 == v0)
         if bad_goal.any():
             i = int(np.flatnonzero(bad_goal)[0])
             raise ValueError(
                 f"ADG.add_timestep: agent {i} reaches its goal at t={t + 1} without moving"
             )
 
+    def _write_nodes(
+        self,
+        t: int,
+        acting: np.ndarray,
+        moved: np.ndarray,
+        v0: np.ndarray,
+        v1: np.ndarray,
+        o1: np.ndarray,
+        reached: np.ndarray,
+    ) -> np.ndarray:
+        """Store one node per acting agent after the existing ones; their ids.
+
+        Only the node fields are written; ``num_nodes`` still counts the old nodes.
+        """
         k = acting.size
         first = self._n
         if first + k > self._capacity:
@@ -230,24 +279,31 @@ class ADG:
         self._to_vertex[sl] = v1[acting]
         self._o_after[sl] = o1[acting]
         self._goal[sl] = reached[acting]
+        return ids
 
-        # Type 1: append to each agent's chain.
+    def _link_type1(self, acting: np.ndarray, ids: np.ndarray) -> None:
+        """Append the new nodes ``ids`` to their agents' chains."""
         prev = self._tail[acting]
-        self._pred1[sl] = prev
+        self._pred1[ids] = prev
         self._succ1[prev[prev >= 0]] = ids[prev >= 0]
         self._tail[acting] = ids
         self._head[acting] = np.where(self._head[acting] < 0, ids, self._head[acting])
         self._pending[acting] += 1
 
-        # Type 2. Only the most recent leaver of u is needed: the occupants of u form one
-        # chain in plan order (no two agents are ever on u at one timestep), and each
-        # occupant's entry already waits for its own predecessor's leave, which precedes
-        # (type 1) that occupant's own leave. So every earlier leave of u is an ancestor
-        # of the last one and the other edges are implied transitively. Leaves of this
-        # timestep are recorded before entries are looked up, so a follower depends on
-        # its leader's move of the same timestep.
-        mv = ids[moved[acting]]
-        mv_agents = acting[moved[acting]]
+    def _link_type2(
+        self, mv: np.ndarray, mv_agents: np.ndarray, v0: np.ndarray, v1: np.ndarray
+    ) -> np.ndarray:
+        """Link the new moves ``mv`` of ``mv_agents`` to the leaves of the vertices they
+        enter; their type-2 predecessors (-1 for none).
+
+        Only the most recent leaver of u is needed: the occupants of u form one chain in
+        plan order (no two agents are ever on u at one timestep), and each occupant's entry
+        already waits for its own predecessor's leave, which precedes (type 1) that
+        occupant's own leave. So every earlier leave of u is an ancestor of the last one and
+        the other edges are implied transitively. Leaves of this timestep are recorded
+        before entries are looked up, so a follower depends on its leader's move of the
+        same timestep.
+        """
         top = int(max(v0.max(), v1.max()))
         if top >= self._last_leave.size:
             grown = np.full(max(2 * self._last_leave.size, top + 1), -1, np.int64)
@@ -258,13 +314,7 @@ class ADG:
         own = (p2 >= 0) & (self._agent[np.maximum(p2, 0)] == mv_agents)
         p2 = np.where(own, -1, p2)  # returning to a vertex nobody used meanwhile: type 1
         self._pred2[mv] = p2
-        self._n = first + k
-        self._find_cycles(mv, p2, first, t)
-
-        self._pos = v1.copy()
-        self._ori = o1.copy()
-        self.horizon = t + 1
-        return ids.tolist()
+        return p2
 
     def _find_cycles(self, mv: np.ndarray, p2: np.ndarray, first: int, t: int) -> None:
         """Turn same-timestep following cycles into groups; reject swaps."""

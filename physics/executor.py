@@ -15,7 +15,7 @@ duration" means ``steps * nominal_step_s``. Waits in the plan cost no physical t
 it onto the goal vertex. With ``lead`` the planner runs at most that many timesteps ahead
 of the slowest robot.
 
-Disturbances (physics.disturbances): per-action delays postpone an action's start under
+Disturbances (sjrl.physics.disturbances): per-action delays postpone an action's start under
 ``adg`` and freeze the robot while its schedule runs on under ``timed``; random stops
 freeze a robot; speed factors slow a robot's profile clock (``adg``) or cap its wheels
 (``timed``); wheel noise perturbs the commanded wheel speeds.
@@ -23,9 +23,7 @@ freeze a robot; speed factors slow a robot's profile clock (``adg``) or cap its 
 
 from __future__ import annotations
 
-import dataclasses
 import math
-import re
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -33,9 +31,9 @@ from typing import Any
 
 import numpy as np
 
-from physics.adg import ADG, MOVE
-from physics.disturbances import DisturbanceParams, Disturbances, level
-from physics.motion import (
+from sjrl.physics.adg import ADG, MOVE
+from sjrl.physics.disturbances import Disturbances
+from sjrl.physics.motion import (
     FORWARD,
     ROTATE,
     Primitives,
@@ -44,9 +42,9 @@ from physics.motion import (
     reached,
     rotate_profile,
 )
-from physics.robot import Fleet, RobotParams, grid_pose, wrap_angle
-from physics.safety import SafetyMonitor
-from sjrl.scenario import Scenario, ScenarioError
+from sjrl.physics.params import DisturbanceParams, RobotParams
+from sjrl.physics.robot import Fleet, grid_pose, wrap_angle
+from sjrl.physics.safety import SafetyMonitor
 from sjrl.world import World
 
 POSE_LOG_DT = 0.1  # s between pose-log samples
@@ -66,38 +64,6 @@ TIMED_GRACE_STEPS = 5
 IDLE_STATE, DELAYED, TURNING, DRIVING, ALIGNED = 0, 1, 2, 3, 4
 
 
-def settings(scenario: Scenario) -> tuple[RobotParams, DisturbanceParams]:
-    """RobotParams and DisturbanceParams from the scenario's [robot] and [disturbance].
-
-    The scenario checks each key alone; relations between keys (physics_dt dividing
-    control_dt, delay_min <= delay_max, ...) are checked here, as a ScenarioError naming
-    table and key, so that a run fails before it starts.
-    """
-    robot = scenario.robot
-    overrides: dict[str, Any] = dict(robot.overrides)
-    overrides["fidelity"] = robot.fidelity
-    if robot.merge_forward is not None:
-        overrides["merge_forward"] = robot.merge_forward
-    try:
-        params = RobotParams.preset(robot.preset, **overrides)
-    except ValueError as err:
-        raise _located(err, "robot", scenario) from None
-    try:
-        base = level(scenario.disturbance.level)
-        disturbance = dataclasses.replace(base, **dict(scenario.disturbance.overrides))
-    except ValueError as err:
-        raise _located(err, "disturbance", scenario) from None
-    return params, disturbance
-
-
-def _located(err: ValueError, table: str, scenario: Scenario) -> ScenarioError:
-    """'RobotParams.radius (1.5) must be ...' -> '[robot] radius: (1.5) must be ...'."""
-    text = str(err)
-    match = re.match(r"(?:RobotParams|DisturbanceParams)\.(\w+)\s*(.*)", text)
-    key, reason = (match.group(1), match.group(2)) if match else (None, text)
-    return ScenarioError(reason or text, table=table, key=key).located(scenario.path)
-
-
 def nominal_step(params: RobotParams) -> float:
     """Seconds of a nominal timestep: the longer of forward one cell and rotate 90 deg."""
     return max(
@@ -107,30 +73,24 @@ def nominal_step(params: RobotParams) -> float:
 
 
 def execute(
-    scenario: Scenario,
     world: World,
     plan_step: Callable[[], np.ndarray],
-    seed: int,
+    params: RobotParams,
+    disturbance: DisturbanceParams,
+    dispatch: str = "adg",
+    lead: int = 10,
+    steps: int = 512,
+    seed: int = 0,
     poses_path: Path | None = None,
     record_path: Path | None = None,
 ) -> dict[str, Any]:
-    """Execute ``scenario.run.steps`` planned timesteps physically; the physical figures.
+    """Execute ``steps`` planned timesteps physically; the physical figures.
 
     ``plan_step()`` plans and commits one timestep of ``world`` and returns the agents
     that finished a goal. Returns the ``physical`` part of the run summary.
     """
-    params, disturbance = settings(scenario)
-    executor = Executor(
-        world,
-        plan_step,
-        params,
-        disturbance,
-        dispatch=scenario.execution.dispatch,
-        lead=scenario.execution.lead,
-        steps=scenario.run.steps,
-        seed=seed,
-        record_path=record_path,
-    )
+    executor = Executor(world, plan_step, params, disturbance, dispatch=dispatch, lead=lead,
+                        steps=steps, seed=seed, record_path=record_path)  # fmt: skip
     result = executor.run()
     if poses_path is not None:
         executor.save_poses(poses_path)
@@ -185,7 +145,7 @@ class Executor:
         self.pose_log: list[np.ndarray] = []
         self.recorder = None
         if record_path is not None:
-            from physics.record import Recorder
+            from sjrl.physics.record import Recorder
 
             self.recorder = Recorder(record_path, self.map, params.cell, params.radius)
 
@@ -505,7 +465,7 @@ class Executor:
         }
 
     def save_poses(self, path: Path) -> None:
-        """The pose log of DESIGN.md section 7: t[K], pose[K, N, 3], radius, cell."""
+        """The pose log of docs/architecture.md section 7: t[K], pose[K, N, 3], radius, cell."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(

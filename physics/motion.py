@@ -13,15 +13,14 @@ from __future__ import annotations
 
 import functools
 import math
-import time
 from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
 import ruckig
 
-from physics.robot import Poses, RobotParams, WheelSpeeds, wrap_angle
-from sjrl.grid import Map
+from sjrl.physics.params import RobotParams
+from sjrl.physics.robot import Poses, WheelSpeeds, wrap_angle
 
 PROFILE_SAMPLE_DT = 0.002
 """Largest spacing (s) of profile samples; linear interpolation between them is exact to
@@ -263,7 +262,7 @@ class Primitives:
         ``kind``: FORWARD (``amount`` = distance in metres, >= 0; ``v0`` / ``v1`` = entry
         and exit speeds of a chained drive), ROTATE (``amount`` = angle in radians, CCW
         positive) or IDLE (hold ``start_pose``). ``start_pose`` ``[M, 3]`` is where the
-        primitive begins — pass the nominal grid pose (:func:`physics.robot.grid_pose`),
+        primitive begins — pass the nominal grid pose (:func:`sjrl.physics.robot.grid_pose`),
         not the measured one, so that tracking errors never accumulate. Start a follow-on
         primitive at its predecessor's :meth:`end_time`, not at the current clock, so that
         the reference stays continuous.
@@ -433,110 +432,3 @@ def reached(pose: Poses, target_pose: Poses, params: RobotParams) -> np.ndarray:
     dist = np.hypot(target_pose[:, 0] - pose[:, 0], target_pose[:, 1] - pose[:, 1])
     dyaw = np.abs(wrap_angle(target_pose[:, 2] - pose[:, 2]))
     return (dist <= params.pos_tol) & (dyaw <= params.yaw_tol)
-
-
-# Benchmark -----------------------------------------------------------------------------
-
-
-def bench_closed_loop(
-    map_: Map, num_robots: int, params: RobotParams, seconds: float = 10.0, seed: int = 0
-) -> dict[str, float]:
-    """Wall time of the whole control loop per simulated second.
-
-    Robots random-walk: when a primitive is complete a robot drives into the cell in
-    front if it is free and not reserved (probability 0.6), else rotates +-90 deg; a
-    forward move reserves its target cell and frees the cell left behind on arrival, so
-    robots do not collide (as under an ADG executor). Each control period reads poses,
-    evaluates references, tracks, tests completion, commands wheels and steps physics.
-    """
-    from physics.robot import Fleet, grid_pose
-    from sjrl.grid import DELTAS
-
-    rng = np.random.default_rng(seed)
-    v = rng.choice(map_.num_vertices, size=num_robots, replace=False)
-    cell = map_.cells[v].astype(np.int64)
-    ori = rng.integers(0, 4, size=num_robots)
-    start = grid_pose(cell, ori, params.cell)
-    fleet = Fleet(map_, start, params)
-    prims = Primitives(params, start)
-    tracker = Tracker(params)
-    # Occupancy with a blocked rim, so that the cell in front always exists.
-    taken = np.pad(map_.blocked, 1, constant_values=True)
-    taken[cell[:, 0] + 1, cell[:, 1] + 1] = True
-    steps = round(seconds / params.control_dt)
-    done_count = contacts = 0
-    wall_physics = 0.0
-    begin = time.perf_counter()
-    for _ in range(steps):
-        t = fleet.time
-        pose = fleet.poses()
-        ref, ref_v, ref_w, finished = prims.reference(t)
-        idx = np.flatnonzero(finished & reached(pose, prims.target_pose, params))
-        if idx.size:
-            done_count += idx.size
-            kind = prims.kind[idx]
-            moved = idx[kind == FORWARD]
-            taken[cell[moved, 0] + 1, cell[moved, 1] + 1] = False
-            cell[moved] += DELTAS[ori[moved]]
-            turned = idx[kind == ROTATE]
-            ccw = wrap_angle(prims.target_pose[turned, 2] - prims.start_pose[turned, 2]) > 0
-            ori[turned] = (ori[turned] + np.where(ccw, -1, 1)) % 4
-            front = cell[idx] + DELTAS[ori[idx]]
-            go = ~taken[front[:, 0] + 1, front[:, 1] + 1] & (rng.random(idx.size) < 0.6)
-            flat = front[:, 0] * map_.width + front[:, 1]
-            distinct = np.where(go, flat, -1 - np.arange(idx.size))
-            first = np.zeros(idx.size, dtype=bool)
-            first[np.unique(distinct, return_index=True)[1]] = True
-            go &= first  # one robot per target cell
-            taken[front[go, 0] + 1, front[go, 1] + 1] = True
-            turn = np.where(rng.random(idx.size) < 0.5, 1.0, -1.0) * (math.pi / 2)
-            nominal = grid_pose(cell[idx], ori[idx], params.cell)
-            kinds = np.where(go, int(FORWARD), int(ROTATE))
-            prims.start(idx, kinds, nominal, np.where(go, params.cell, turn), t)
-        fleet.set_wheel_speeds(tracker.wheel_speeds(pose, ref, ref_v, ref_w))
-        tick = time.perf_counter()
-        fleet.step(params.control_dt)
-        wall_physics += time.perf_counter() - tick
-        contacts += len(fleet.robot_contacts())
-    wall = time.perf_counter() - begin
-    sim = steps * params.control_dt
-    return {
-        "ms_per_sim_s": 1000 * wall / sim,
-        "physics_ms_per_sim_s": 1000 * wall_physics / sim,
-        "real_time_factor": sim / wall,
-        "primitives_completed": float(done_count),
-        "robot_contact_steps": float(contacts),
-        "warnings": float(sum(fleet.warnings().values())),
-    }
-
-
-def main(argv: list[str] | None = None) -> None:
-    """``python -m physics.motion [MAP] [-n N] [-s SECONDS]``: closed-loop cost per fidelity."""
-    import argparse
-    from dataclasses import replace
-
-    from physics.robot import FIDELITIES
-    from sjrl.grid import load_map
-
-    ap = argparse.ArgumentParser(prog="python -m physics.motion", description=main.__doc__)
-    ap.add_argument("map", nargs="?", default="../shared/maps/warehouse_small.map")
-    ap.add_argument("-n", type=int, default=256, help="robots")
-    ap.add_argument("-s", type=float, default=10.0, help="simulated seconds")
-    ap.add_argument("--fidelity", choices=FIDELITIES, action="append")
-    ap.add_argument("--preset", default="default")
-    args = ap.parse_args(argv)
-    map_ = load_map(args.map)
-    for fidelity in args.fidelity or FIDELITIES:
-        p = replace(RobotParams.preset(args.preset), fidelity=fidelity, physics_dt=None)
-        r = bench_closed_loop(map_, args.n, p, args.s)
-        print(
-            f"{fidelity:7s} {map_.name} N={args.n} {args.preset}: {r['ms_per_sim_s']:.1f} ms "
-            f"per simulated s in all ({r['physics_ms_per_sim_s']:.1f} in Fleet.step), "
-            f"{r['real_time_factor']:.1f}x real time, "
-            f"{r['primitives_completed']:.0f} primitives, "
-            f"{r['robot_contact_steps']:.0f} robot contacts, warnings={r['warnings']:.0f}"
-        )
-
-
-if __name__ == "__main__":
-    main()

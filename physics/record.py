@@ -3,7 +3,7 @@
 Two timelines: ``sim`` (simulated seconds) carries the robots' poses and headings, their
 goals, which robots wait on ADG dependencies, and the minimum clearance; ``timestep``
 carries the discrete plan as the planner commits it. The map is logged once, as static
-boxes. Coordinates are the physical frame of DESIGN.md section 2 (x = col * cell,
+boxes. Coordinates are the physical frame of docs/architecture.md section 2 (x = col * cell,
 y = -row * cell), so the picture is the map seen from above.
 """
 

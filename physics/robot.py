@@ -12,7 +12,7 @@ robots as numpy arrays. Two fidelities share one wheel-speed interface:
   across it) and a yaw-rate servo, with the gains and force limits that the wheel servos
   would exert. Same mass, inertia and chassis contacts; no wheel or floor contacts.
 
-Physical frame (DESIGN.md section 2): x = col * cell, y = -row * cell, yaw 0 = East,
+Physical frame (docs/architecture.md section 2): x = col * cell, y = -row * cell, yaw 0 = East,
 counter-clockwise positive; grid orientation o maps to yaw = -o * pi / 2.
 """
 
@@ -21,24 +21,19 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from dataclasses import dataclass, fields, replace
+from dataclasses import replace
+from importlib import resources
 from pathlib import Path
-from typing import Any
 
 import mujoco
 import numpy as np
 
 from sjrl.grid import Map
+from sjrl.physics.params import FIDELITIES, RobotParams
 
-MODEL_PATH = Path(__file__).resolve().parents[1] / "models" / "diffbot.xml"
-"""The MJCF of one robot (loads on its own, with a floor)."""
-
-FIDELITIES = ("planar", "wheels")
-PRESETS = ("default", "smart")
-
-# Physics step per fidelity when RobotParams.physics_dt is None. Wheel-floor contacts need
-# a short step to stay stiff; the planar model has only servos and rare robot contacts.
-DEFAULT_PHYSICS_DT = {"planar": 0.01, "wheels": 0.002}
+MODEL_PATH = Path(str(resources.files("sjrl.models") / "diffbot.xml"))
+"""The MJCF of one robot (loads on its own, with a floor): ``models/diffbot.xml`` in the
+repository, package data ``sjrl.models`` once installed."""
 
 # Contact bits, as documented in models/diffbot.xml.
 CHASSIS_BITS = (1, 1)  # (contype, conaffinity)
@@ -68,146 +63,6 @@ def grid_pose(cells_rc: np.ndarray, o: np.ndarray, cell: float = 1.0) -> Poses:
     rc = np.asarray(cells_rc, dtype=np.float64).reshape(-1, 2)
     o = np.broadcast_to(np.asarray(o, dtype=np.float64), rc.shape[:1])
     return np.stack([rc[:, 1] * cell, -rc[:, 0] * cell, wrap_angle(-o * math.pi / 2)], axis=1)
-
-
-# Parameters ----------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class RobotParams:
-    """Physical settings of every robot of a fleet (DESIGN.md section 7).
-
-    The yaw limits default (None) to the values that put the same speed, acceleration and
-    jerk limits on the wheels as straight driving: a wheel at ``track / 2`` from the centre
-    moves at ``yaw_rate * track / 2``, so ``yaw_rate_max = 2 * v_max / track`` and likewise
-    for acceleration and jerk. None is resolved in ``__post_init__`` and stored, so
-    ``dataclasses.replace(p, v_max=...)`` keeps the old yaw limits; use :meth:`preset`
-    (or pass ``yaw_*=None``) to have them follow.
-    """
-
-    cell: float = 1.0
-    """Grid cell size (m)."""
-    radius: float = 0.3
-    """Chassis radius (m); the collision cylinder and the clearance measure use it."""
-    wheel_radius: float = 0.05
-    """Wheel radius (m); the axle sits this high above the floor."""
-    track: float = 0.4
-    """Distance between the wheel centres (m)."""
-    v_max: float = 1.0
-    """Forward speed limit of motion profiles (m/s)."""
-    a_max: float = 1.0
-    """Forward acceleration limit (m/s^2)."""
-    jerk_max: float = 5.0
-    """Forward jerk limit (m/s^3)."""
-    yaw_rate_max: float | None = None
-    """Yaw-rate limit of rotation profiles (rad/s); None: 2 * v_max / track."""
-    yaw_acc_max: float | None = None
-    """Yaw-acceleration limit (rad/s^2); None: 2 * a_max / track."""
-    yaw_jerk_max: float | None = None
-    """Yaw-jerk limit (rad/s^3); None: 2 * jerk_max / track."""
-    fidelity: str = "planar"
-    """``planar`` (light: slide-slide-hinge chassis) or ``wheels`` (reference)."""
-    physics_dt: float | None = None
-    """MuJoCo time step (s); None: 0.01 for planar, 0.002 for wheels."""
-    control_dt: float = 0.02
-    """Controller period (s); an integer multiple of physics_dt."""
-    merge_forward: bool = False
-    """Whether the executor drives consecutive forward moves as one profile."""
-    pos_tol: float = 0.05
-    """A primitive is complete within this distance of its target position (m)."""
-    yaw_tol: float = 0.05
-    """... and within this angle of its target heading (rad)."""
-    wheel_margin: float = 1.25
-    """Wheel-speed limit = wheel_margin * v_max / wheel_radius: room above the profile's
-    top wheel speed for the tracking controller's feedback."""
-
-    def __post_init__(self) -> None:
-        positive = (
-            "cell", "radius", "wheel_radius", "track", "v_max", "a_max", "jerk_max",
-            "control_dt", "pos_tol", "yaw_tol",
-        )  # fmt: skip
-        for name in positive:
-            value = getattr(self, name)
-            if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
-                raise ValueError(f"RobotParams.{name} must be a positive number, got {value!r}")
-        if self.fidelity not in FIDELITIES:
-            raise ValueError(
-                f"RobotParams.fidelity must be one of {', '.join(FIDELITIES)}, "
-                f"got {self.fidelity!r}"
-            )
-        if not isinstance(self.merge_forward, bool):
-            raise ValueError(
-                f"RobotParams.merge_forward must be a bool, got {self.merge_forward!r}"
-            )
-        if not (isinstance(self.wheel_margin, int | float) and self.wheel_margin >= 1.0):
-            raise ValueError(f"RobotParams.wheel_margin must be >= 1, got {self.wheel_margin!r}")
-        for name, base in (
-            ("yaw_rate_max", self.v_max), ("yaw_acc_max", self.a_max),
-            ("yaw_jerk_max", self.jerk_max),
-        ):  # fmt: skip
-            value = getattr(self, name)
-            if value is None:
-                object.__setattr__(self, name, 2.0 * base / self.track)
-            elif not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
-                raise ValueError(f"RobotParams.{name} must be a positive number, got {value!r}")
-        dt = self.physics_dt
-        if dt is None:
-            object.__setattr__(self, "physics_dt", DEFAULT_PHYSICS_DT[self.fidelity])
-        elif not isinstance(dt, int | float) or not math.isfinite(dt) or dt <= 0:
-            raise ValueError(f"RobotParams.physics_dt must be a positive number, got {dt!r}")
-        ratio = self.control_dt / self.physics_dt
-        if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
-            raise ValueError(
-                f"RobotParams.control_dt ({self.control_dt}) must be an integer multiple of "
-                f"physics_dt ({self.physics_dt})"
-            )
-        # Wheels (half width 0.01 m) must sit inside the chassis cylinder.
-        if self.track / 2 + 0.01 >= self.radius:
-            raise ValueError(
-                f"RobotParams.track ({self.track}) puts the wheels outside the chassis "
-                f"(radius {self.radius}); need track / 2 + 0.01 < radius"
-            )
-        if self.radius >= self.cell:
-            raise ValueError(
-                f"RobotParams.radius ({self.radius}) must be smaller than cell ({self.cell})"
-            )
-
-    @classmethod
-    def preset(cls, name: str, **overrides: Any) -> RobotParams:
-        """Named settings with overrides.
-
-        - ``default``: the field defaults (DESIGN.md section 7).
-        - ``smart``: the SMART testbed used for the seed paper's ADG evaluation — 1 m
-          cells, v_max 2.0 m/s, a_max 0.5 m/s^2, yaw rate 1.57 rad/s, consecutive forward
-          moves merged. SMART gives no jerk or yaw-acceleration figure: jerk stays at the
-          default 5 m/s^3 and the yaw acceleration / jerk match the wheel limits of
-          straight driving (2 * a_max / track = 2.5 rad/s^2, 2 * jerk / track = 25 rad/s^3).
-        """
-        if name == "default":
-            base: dict[str, Any] = {}
-        elif name == "smart":
-            base = {"cell": 1.0, "v_max": 2.0, "a_max": 0.5, "yaw_rate_max": 1.57,
-                    "merge_forward": True}  # fmt: skip
-        else:
-            raise ValueError(f"unknown robot preset {name!r}; valid presets: {', '.join(PRESETS)}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(overrides) - known)
-        if unknown:
-            raise ValueError(
-                f"unknown RobotParams field {unknown[0]!r}; "
-                f"valid fields: {', '.join(sorted(known))}"
-            )
-        return cls(**{**base, **overrides})
-
-    @property
-    def wheel_limit(self) -> float:
-        """Wheel-speed limit (rad/s) of the actuators and of every command."""
-        return self.wheel_margin * self.v_max / self.wheel_radius
-
-    @property
-    def physics_steps_per_control(self) -> int:
-        """Physics steps per controller period."""
-        return round(self.control_dt / self.physics_dt)
 
 
 # Obstacles -----------------------------------------------------------------------------
@@ -615,9 +470,9 @@ def bench_step(map_: Map, n: int, params: RobotParams, seconds: float = 5.0) -> 
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m physics.robot [MAP] [-n N] [-s SECONDS]``: raw mj_step cost per fidelity."""
-    ap = argparse.ArgumentParser(prog="python -m physics.robot", description=main.__doc__)
-    ap.add_argument("map", nargs="?", default="../shared/maps/warehouse_small.map")
+    """``python -m sjrl.physics.robot [MAP] [-n N] [-s SECONDS]``: raw mj_step cost per fidelity."""
+    ap = argparse.ArgumentParser(prog="python -m sjrl.physics.robot", description=main.__doc__)
+    ap.add_argument("map", nargs="?", default="warehouse_small", help="map file or name")
     ap.add_argument("-n", type=int, default=256, help="robots")
     ap.add_argument("-s", type=float, default=5.0, help="simulated seconds")
     ap.add_argument("--fidelity", choices=FIDELITIES, action="append")

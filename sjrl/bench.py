@@ -22,14 +22,15 @@ Suites, each printing a table and optionally adding to one JSON file:
   and off (smart preset), and r2 + causal_pibt against standard + pibt under ADG
   dispatch at delay levels 0%, 10% and 30% (``--physics-steps`` timesteps; minutes).
 
-Maps come from ``../shared/maps`` (or ``--maps DIR``) when present, else from the
-generators of the same layout (warehouse, sortation, random); warehouse_large has no
-generator and is skipped without its file.
+Maps are the benchmark maps that ship with sjrl (``sjrl/maps``), or those of ``--maps
+DIR``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import platform
@@ -40,11 +41,11 @@ from pathlib import Path
 import numpy as np
 
 from sjrl import grid
-from sjrl.guidance import GuidanceError, HeuristicTable, resolve
-from sjrl.planners import make_planner
-from sjrl.world import World
+from sjrl.episode import Episode
+from sjrl.errors import GuidanceError, UsageError
+from sjrl.guidance import HeuristicTable, resolve
+from sjrl.kinematics import get_model
 
-SUITES = ("speed", "large", "throughput", "learning", "headroom", "physics")
 TRAIN_MAP = "warehouse:rows=2,cols=4"  # scenarios/train_small_warehouse.toml's map
 # (planner, model) pairs of the throughput table, in the order of the issue.
 PAIRS = (
@@ -55,11 +56,6 @@ PAIRS = (
     ("pibt", "standard"),
     ("pibt", "rotation"),
 )
-FALLBACK_GENERATORS = {
-    "warehouse_small": "warehouse",
-    "sortation_small": "sortation",
-    "random-32-32-20": "random:32x32,0.2",
-}
 
 
 def _positive_int(text: str) -> int:
@@ -72,7 +68,7 @@ def _positive_int(text: str) -> int:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--suite",
-        choices=SUITES,
+        choices=list(SUITES),
         action="append",
         help="suite to run (repeatable; default: speed and large)",
     )
@@ -85,7 +81,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--maps",
         type=Path,
         default=None,
-        help="folder of benchmark .map files (default: ../shared/maps if it exists)",
+        help="folder of benchmark .map files (default: the maps that ship in sjrl/maps)",
     )
     parser.add_argument(
         "--cpu",
@@ -132,30 +128,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, default=None, help="write all figures as JSON")
 
 
-def find_map(name: str, maps_dir: Path | None) -> grid.Map | None:
-    """The benchmark map ``name`` from the maps folder, else its generated twin, else None."""
-    for folder in (maps_dir, Path("../shared/maps"), Path(__file__).parents[2] / "shared/maps"):
-        if folder is not None and (folder / f"{name}.map").is_file():
-            return grid.Map.from_file(folder / f"{name}.map")
-    spec = FALLBACK_GENERATORS.get(name)
-    return grid.generate(spec) if spec else None
+def find_map(name: str, maps_dir: Path | None) -> grid.Map:
+    """The benchmark map ``name``: from ``--maps DIR`` when given, else the shipped one;
+    any other name is a generator spec (e.g. the training warehouse's)."""
+    if maps_dir is not None:
+        path = maps_dir / f"{name}.map"
+        if not path.is_file():
+            raise UsageError(f"--maps {maps_dir}: no {name}.map there")
+        return grid.Map.from_file(path)
+    return grid.load_map(name)
 
 
 def timed_run(map_, model, planner_name, agents, steps, seed=0, guidance="uniform", table=None):
     """Run one episode; planner and world-step times are measured separately."""
-    world = World(map_, model, agents, seed=seed)
     w = resolve(guidance, map_)
     if table is None:
-        table = HeuristicTable(map_, w, rotations=world.model.rotates)
-    planner = make_planner(planner_name, world, table, w, seed=seed)
-    plan_s = np.zeros(steps)
-    step_s = np.zeros(steps)
-    for t in range(steps):
-        t0 = time.perf_counter()
-        actions = planner.plan(world)
-        t1 = time.perf_counter()
-        world.step(actions)
-        plan_s[t], step_s[t] = t1 - t0, time.perf_counter() - t1
+        table = HeuristicTable(map_, w, rotations=get_model(model).rotates)
+    episode = Episode.start(map_, model, agents, seed, planner_name, table, w).run(steps)
+    plan_s, step_s = np.array(episode.plan_s), np.array(episode.world_s)
     return {
         "map": map_.name,
         "model": model,
@@ -164,7 +154,7 @@ def timed_run(map_, model, planner_name, agents, steps, seed=0, guidance="unifor
         "agents": agents,
         "steps": steps,
         "seed": seed,
-        "throughput": world.throughput,
+        "throughput": episode.throughput,
         # The first step computes every agent's first table where tables are on demand.
         "planner_ms_first_step": 1e3 * plan_s[0],
         "planner_ms_per_step": 1e3 * plan_s[1:].mean(),
@@ -207,9 +197,6 @@ def speed_suite(args) -> list[dict]:
 
 def large_suite(args) -> list[dict]:
     map_ = find_map("warehouse_large", args.maps)
-    if map_ is None or map_.num_vertices < 10000:
-        print("large: warehouse_large.map not found, skipped")
-        return []
     t0 = time.perf_counter()
     r = timed_run(map_, "r2", "causal_pibt", args.large_agents, args.large_steps)
     r["wall_s"] = time.perf_counter() - t0
@@ -225,7 +212,7 @@ def throughput_suite(args) -> list[dict]:
         for guidance in ("uniform", "expert"):
             tables = {}
             for planner, model in PAIRS:
-                rotates = model in ("r2", "rotation")
+                rotates = get_model(model).rotates
                 if rotates not in tables:
                     tables[rotates] = HeuristicTable(
                         map_, resolve(guidance, map_), rotations=rotates
@@ -268,62 +255,25 @@ def throughput_suite(args) -> list[dict]:
 def learning_suite(args) -> list[dict]:
     import torch
 
-    from sjrl.learn.networks import as_tensors
-    from sjrl.learn.policy import AgentPolicy, LearnedCausalPIBT
-    from sjrl.learn.ppo import PPOConfig, make_optimizer
-    from sjrl.learn.train import agent_update, rollout, rollout_tables
+    from sjrl.learn.policy import measure_inference
+    from sjrl.learn.train import measure_training_speed
 
     torch.set_num_threads(1)  # as sjrl train; the issue's budget is per CPU core
     torch.manual_seed(0)
     map_ = find_map("warehouse_small", args.maps)
-    w = resolve("uniform", map_)
-    world = World(map_, "r2", args.agents, seed=0)
-    policy = AgentPolicy(map_)  # an untrained net costs what a trained one does
-    planner = LearnedCausalPIBT(world, HeuristicTable(map_, w, rotations=True), w, 0, policy)
-    obs_s, net_s = np.zeros(args.policy_steps), np.zeros(args.policy_steps)
-    for t in range(args.policy_steps):
-        t0 = time.perf_counter()
-        inputs, prior = policy.observe(world, planner)
-        t1 = time.perf_counter()
-        with torch.no_grad():
-            logits = policy.logits(*as_tensors(inputs), torch.from_numpy(prior))
-        obs_s[t], net_s[t] = t1 - t0, time.perf_counter() - t1
-        world.step(planner.plan(world, policy.proposals(world, logits.argmax(1).numpy())))
-    rows = [
-        {
-            "case": "agent policy inference (obs + AgentNet)",
-            "map": map_.name,
-            "agents": args.agents,
-            "obs_ms": 1e3 * obs_s.mean(),
-            "network_ms": 1e3 * net_s.mean(),
-            "inference_ms": 1e3 * (obs_s + net_s).mean(),
-        }
-    ]
+    inference = measure_inference(map_, args.agents, args.policy_steps)
     train_map = grid.generate(TRAIN_MAP)
-    w = resolve("uniform", train_map)
-    policy = AgentPolicy(train_map)
-    gen = torch.Generator().manual_seed(0)
-    rollout_tables(train_map, "r2", w)  # built once per training run, not per rollout
-    roll = rollout(train_map, "r2", 32, 64, 0, policy, w, gen)
-    config = PPOConfig(lr=1e-3, rollout_steps=64)
-    optimizer = make_optimizer([*policy.actor.parameters(), *policy.critic.parameters()], config)
-    t0 = time.perf_counter()
-    agent_update(policy, optimizer, [roll], config, gen)
-    rows.append(
-        {
-            "case": "sjrl train rollout + PPO update",
-            "map": train_map.name,
-            "agents": 32,
-            "agent_steps_per_s": 32 * 64 / roll.seconds,
-            "update_s": time.perf_counter() - t0,
-        }
-    )
-    return rows
+    training = measure_training_speed(train_map, agents=32, steps=64)
+    return [
+        {"case": "agent policy inference (obs + AgentNet)", "map": map_.name,
+         "agents": args.agents, **inference},
+        {"case": "sjrl train rollout + PPO update", "map": train_map.name, "agents": 32,
+         **training},
+    ]  # fmt: skip
 
 
 def _headroom_guidance(spec: str, map_: grid.Map) -> np.ndarray:
     """``--headroom-guidance``: a guidance string as in a scenario (a checkpoint too)."""
-    from sjrl.cli import UsageError
     from sjrl.runner import resolve_guidance
 
     try:
@@ -333,7 +283,6 @@ def _headroom_guidance(spec: str, map_: grid.Map) -> np.ndarray:
 
 
 def headroom_suite(args) -> list[dict]:
-    from sjrl.cli import UsageError
     from sjrl.evaluate import paired_gain
     from sjrl.headroom import lookahead_headroom
 
@@ -346,8 +295,17 @@ def headroom_suite(args) -> list[dict]:
     rows = []
     for agents in args.headroom_agents:
         runs = [
-            lookahead_headroom(map_, table, w, agents, seed, args.headroom_steps, args.horizon,
-                               args.per_step, args.draws)  # fmt: skip
+            lookahead_headroom(
+                map_,
+                table,
+                w,
+                agents,
+                seed,
+                args.headroom_steps,
+                args.horizon,
+                args.per_step,
+                args.draws,
+            )  # fmt: skip
             for seed in range(args.seeds)
         ]
         gain = paired_gain([r.oracle for r in runs], [r.norl for r in runs])
@@ -462,6 +420,16 @@ def print_rows(suite: str, rows: list[dict]) -> None:
             )
 
 
+SUITES = {
+    "speed": speed_suite,
+    "large": large_suite,
+    "throughput": throughput_suite,
+    "learning": learning_suite,
+    "headroom": headroom_suite,
+    "physics": physics_suite,
+}
+
+
 def main(args: argparse.Namespace) -> int:
     if args.cpu >= 0 and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {args.cpu})
@@ -472,18 +440,11 @@ def main(args: argparse.Namespace) -> int:
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
         "python": platform.python_version(),
     }
-    for suite in suites:
-        run_suite = {
-            "speed": speed_suite,
-            "large": large_suite,
-            "throughput": throughput_suite,
-            "learning": learning_suite,
-            "headroom": headroom_suite,
-            "physics": physics_suite,
-        }[suite]
-        rows = run_suite(args)
-        print_rows(suite, rows)
-        results[suite] = rows
+    with contextlib.redirect_stdout(io.StringIO()) if args.quiet else contextlib.nullcontext():
+        for suite in suites:
+            rows = SUITES[suite](args)
+            print_rows(suite, rows)
+            results[suite] = rows
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
     return 0

@@ -26,6 +26,8 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 import sjrl
+from sjrl.errors import BaselineError, GuidanceError, MapError, ScenarioError, UsageError
+from sjrl.registry import EVAL_METHODS, LEARNED_PLANNERS, MODELS, PLANNERS
 
 EXIT_OK, EXIT_INVALID, EXIT_USAGE, EXIT_GATE = 0, 1, 2, 3
 
@@ -49,10 +51,6 @@ def default_scenario():
 
     scenario = parse_scenario(DEFAULT_SCENARIO, None, Path.cwd())
     return dataclasses.replace(scenario, name=DEFAULT_SCENARIO_NAME)
-
-
-class UsageError(Exception):
-    """A problem with the user's input: reported as one line, exit code 2."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -103,29 +101,43 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         help="scenario file; without it an embedded default (the content of "
         "scenarios/quickstart.toml: warehouse, 128 agents, r2, causal_pibt) is used",
     )
-    g = p.add_argument_group("scenario overrides")
+    _add_overrides(p.add_argument_group("scenario overrides"))
+    _add_outputs(p.add_argument_group("outputs (default: the scenario's [output] table; '' "
+                                      "disables)"))  # fmt: skip
+    _add_gate(p.add_argument_group("throughput gate"))
+    _add_quiet(p, "no progress bar and no table; errors and the gate's PASS/FAIL line still print")
+    p.set_defaults(func=cmd_run)
+
+
+def _add_overrides(g: argparse._ArgumentGroup) -> None:
+    """The flags of ``sjrl run`` that override scenario keys (Scenario.with_overrides)."""
     g.add_argument("--agents", type=int, metavar="N", help="number of agents ([agents] count)")
     _add_seed_flags(g, "e.g. --seeds 0 1 2 ([run] seeds)")
     g.add_argument("--steps", type=int, metavar="T", help="timesteps per seed ([run] steps)")
     g.add_argument(
         "--map",
-        metavar="FILE_OR_GENERATOR",
-        help="a .map file or a generator spec such as warehouse, empty:32x32 or "
-        "random:32x32,0.2,seed=1 ([map])",
+        metavar="FILE_OR_NAME_OR_GENERATOR",
+        help="a .map file, a shipped map's name (warehouse_small, random-32-32-20, ...) or a "
+        "generator spec such as warehouse, empty:32x32 or random:32x32,0.2,seed=1 ([map])",
     )
-    g.add_argument(
-        "--model", metavar="M", help="motion model: r2, rotation, robust or standard ([model] name)"
-    )
+    g.add_argument("--model", metavar="M", help=f"motion model: {_either(MODELS)} ([model] name)")
     g.add_argument(
         "--planner",
         metavar="P",
-        help="planner: causal_pibt, nvcs, nacs or pibt ([planner] name); with --model alone "
-        "a default planner follows the model",
+        help=f"planner: {_either(PLANNERS)} ([planner] name); with --model alone a default "
+        "planner follows the model",
     )
     g.add_argument(
         "--guidance",
         metavar="G",
-        help="guidance graph: uniform, expert or a .npy file ([planner] guidance)",
+        help="guidance graph: uniform, expert, a .npy file or a checkpoint (its trained "
+        "graph) ([planner] guidance)",
+    )
+    g.add_argument(
+        "--checkpoint",
+        metavar="PATH",
+        help="trained checkpoint of a learned planner, e.g. models/policies/NAME "
+        "([planner] checkpoint)",
     )
     g.add_argument(
         "--jobs",
@@ -134,7 +146,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         help="parallel processes over seeds ([run] jobs; default 1); results are the same "
         "for any J",
     )
-    o = p.add_argument_group("outputs (default: the scenario's [output] table; '' disables)")
+
+
+def _add_outputs(o: argparse._ArgumentGroup) -> None:
     o.add_argument(
         "--trace",
         metavar="PATH",
@@ -154,7 +168,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         metavar="PATH.rrd",
         help="physics: write the FIRST seed's rerun recording (open it with `rerun PATH.rrd`)",
     )
-    gate = p.add_argument_group("throughput gate")
+
+
+def _add_gate(gate: argparse._ArgumentGroup) -> None:
     gate.add_argument(
         "--baseline",
         metavar="FILE",
@@ -181,13 +197,17 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         help="tolerance in baseline standard deviations over seeds (overrides the stored "
         "value; stored by --save-baseline; default 3)",
     )
-    p.add_argument(
-        "--quiet",
-        "-q",
-        action="store_true",
-        help="no progress bar and no table; errors and the gate's PASS/FAIL line still print",
-    )
-    p.set_defaults(func=cmd_run)
+
+
+def _add_quiet(parser: argparse.ArgumentParser, what: str) -> None:
+    """``-q/--quiet``, on every command."""
+    parser.add_argument("--quiet", "-q", action="store_true", help=what)
+
+
+def _either(names) -> str:
+    """'a, b or c' of a list of names from sjrl.registry."""
+    names = list(names)
+    return ", ".join(names[:-1]) + f" or {names[-1]}" if len(names) > 1 else names[0]
 
 
 def _add_map(sub: argparse._SubParsersAction) -> None:
@@ -205,6 +225,7 @@ def _add_map(sub: argparse._SubParsersAction) -> None:
         "random:32x32,0.2,seed=1, empty:32x32, ...)",
     )
     p.add_argument("--plain", action="store_true", help="print only '.' and '@' (no E/S marks)")
+    _add_quiet(p, "print only the line with name, size and free cells, not the map")
     p.set_defaults(func=cmd_map)
 
 
@@ -223,11 +244,13 @@ def _add_validate(sub: argparse._SubParsersAction) -> None:
         metavar="K",
         help="print at most K violations (default 10)",
     )
+    _add_quiet(p, "print nothing when the trace is valid (the exit code says it)")
     p.set_defaults(func=cmd_validate)
 
 
 def _add_compare(sub: argparse._SubParsersAction) -> None:
     from sjrl.compare import DEFAULT_LEVELS, DEFAULT_PAIRS
+    from sjrl.registry import DISPATCH_MODES, DISTURBANCE_LEVELS
 
     p = sub.add_parser(
         "compare",
@@ -245,21 +268,24 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
         help="models and planners to sweep (default: %(default)s)",
     )
     p.add_argument(
-        "--modes", nargs="+", default=["adg", "timed"], help="dispatch modes (default: %(default)s)"
+        "--modes",
+        nargs="+",
+        default=list(DISPATCH_MODES),
+        help=f"dispatch modes: {_either(DISPATCH_MODES)} (default: %(default)s)",
     )
     p.add_argument(
         "--levels",
         nargs="+",
         default=list(DEFAULT_LEVELS),
-        help="disturbance levels: none, delay10, delay30, low, medium, high (default: %(default)s)",
+        help=f"disturbance levels: {_either(DISTURBANCE_LEVELS)} (default: %(default)s)",
     )
     p.add_argument("--agents", type=int, metavar="N", help="override [agents] count")
     p.add_argument("--steps", type=int, metavar="T", help="override [run] steps")
-    p.add_argument("--num-seeds", type=int, metavar="N", help="run seeds 0..N-1")
+    _add_seed_flags(p, "e.g. --seeds 0 1 2 ([run] seeds)")
     p.add_argument("--jobs", type=int, default=1, help="variants run in parallel processes")
     p.add_argument("--json", metavar="PATH", help="write the comparison as JSON")
     p.add_argument("--png", metavar="PATH.png", help="draw throughput and clearance curves")
-    p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    _add_quiet(p, "no progress bar and no table")
     p.set_defaults(func=cmd_compare)
 
 
@@ -273,9 +299,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "losses/*, charts/*) and NAME.state.pt (to resume). See docs/learning.md.",
     )
     p.add_argument("scenario", metavar="SCENARIO.toml", help="the training scenario")
-    p.add_argument(
-        "--method", choices=("sarl", "serl", "sjrl", "cmaes"), help="override [train] method"
-    )
+    p.add_argument("--method", choices=LEARNED_PLANNERS, help="override [train] method")
     p.add_argument("--iterations", type=int, metavar="N", help="override [train] iterations")
     p.add_argument(
         "--out",
@@ -288,7 +312,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="continue from NAME.state.pt if it exists",
     )
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_quiet(p, "no progress bar and no closing lines")
     p.set_defaults(func=cmd_train)
 
 
@@ -304,6 +328,8 @@ def _add_seed_flags(parser: argparse._ActionsContainer, example: str) -> None:
 
 def _seeds(args: argparse.Namespace) -> list[int] | int | None:
     """The seeds override of _add_seed_flags: a list, a count, or None for the scenario's."""
+    if args.num_seeds is not None and args.num_seeds < 1:
+        raise UsageError(f"--num-seeds: must be a positive integer, got {args.num_seeds}")
     return args.seeds if args.seeds is not None else args.num_seeds
 
 
@@ -316,7 +342,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
         "print a table, write JSON, a PNG curve and per-method wait heatmaps.",
     )
     p.add_argument("scenario", metavar="SCENARIO.toml", help="map, model, steps and seeds")
-    p.add_argument("--methods", nargs="+", help="norl sarl serl sjrl cmaes (default: all found)")
+    p.add_argument("--methods", nargs="+", help=f"{' '.join(EVAL_METHODS)} (default: all found)")
     p.add_argument(
         "--agents", type=int, nargs="+", help="agent counts (default: 32 to 320 in steps of 32)"
     )
@@ -344,7 +370,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", metavar="PATH", help="write the curves as JSON")
     p.add_argument("--png", metavar="PATH.png", help="draw throughput against agents")
     p.add_argument("--heatmaps", metavar="DIR", help="wait heatmap per method (scenario agents)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    _add_quiet(p, "no progress bar and no table")
     p.set_defaults(func=cmd_eval)
 
 
@@ -357,6 +383,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
         return
     p = sub.add_parser("bench", help="benchmarks (see BENCHMARKS.md)", description=bench.__doc__)
     bench.add_arguments(p)
+    _add_quiet(p, "print nothing but errors (the figures go to --json)")
     p.set_defaults(func=bench.main)
 
 
@@ -365,38 +392,68 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from sjrl import runner
-    from sjrl.scenario import ScenarioError, load_scenario
+
+    scenario = _run_scenario(args)
+    # Read everything that can be wrong before spending minutes on a run.
+    baseline = _read_baseline(args)
+    outputs = list(vars(scenario.output).values())  # every [output] file
+    for path in [*outputs, Path(args.save_baseline) if args.save_baseline else None]:
+        if path is not None:
+            _check_writable(path)
+    setup = _prepare_run(scenario, args, baseline)
+    out = scenario.output
+    # The first seed keeps its trace when any per-run file is asked for.
+    keep_trace = any(p is not None for p in (out.trace, out.poses, out.record))
+    summary = runner.run_scenario(
+        scenario, progress=not args.quiet, keep_trace_of_first_seed=keep_trace, setup=setup
+    )
+    if not args.quiet:
+        print(format_summary(summary))
+    written = _write_run_outputs(scenario, setup, summary)
+    code = EXIT_OK
+    if baseline is not None:
+        result = runner.check_baseline(summary, baseline, args.tolerance, args.sigmas)
+        print(result.line)
+        code = EXIT_OK if result.passed else EXIT_GATE
+    if args.save_baseline:
+        document = runner.make_baseline(
+            summary,
+            relative=runner.DEFAULT_RELATIVE if args.tolerance is None else args.tolerance,
+            sigmas=runner.DEFAULT_SIGMAS if args.sigmas is None else args.sigmas,
+        )
+        _write_json(Path(args.save_baseline), document)
+        written.append(("baseline", Path(args.save_baseline)))
+    if not args.quiet:
+        for what, path in written:
+            print(f"wrote {what}: {path}")
+    return code
+
+
+def _run_scenario(args: argparse.Namespace):
+    """The scenario of ``sjrl run`` (the file or the embedded default) with its flags."""
+    from sjrl.scenario import FLAG_KEYS, load_scenario
 
     scenario = default_scenario() if args.scenario is None else load_scenario(args.scenario)
-    scenario = scenario.with_overrides(
-        agents=args.agents,
-        seeds=_seeds(args),
-        steps=args.steps,
-        map=args.map,
-        model=args.model,
-        planner=args.planner,
-        guidance=args.guidance,
-        jobs=args.jobs,
-        trace=args.trace,
-        json=args.json,
-        heatmap=args.heatmap,
-        poses=args.poses,
-        record=args.record,
-    )
-    # Read everything that can be wrong before spending minutes on a run.
-    baseline = runner.read_baseline(args.baseline) if args.baseline else None
+    flags = {flag: getattr(args, flag) for flag in FLAG_KEYS if flag != "seeds"}
+    return scenario.with_overrides(seeds=_seeds(args), **flags)
+
+
+def _read_baseline(args: argparse.Namespace) -> dict[str, Any] | None:
+    """The ``--baseline`` file (None without one), after checking the gate's tolerances."""
+    from sjrl import runner
+
     for value, what in ((args.tolerance, "--tolerance"), (args.sigmas, "--sigmas")):
         if value is not None and not value >= 0:
             raise UsageError(f"{what}: must be a non-negative number, got {value}")
     if args.tolerance is not None and args.tolerance >= 1:
         raise UsageError(f"--tolerance: must be below 1 (a fraction), got {args.tolerance}")
-    out_spec = scenario.output
-    outputs = [out_spec.trace, out_spec.json, out_spec.heatmap, out_spec.poses, out_spec.record]
-    if args.save_baseline:
-        outputs.append(Path(args.save_baseline))
-    for path in outputs:
-        if path is not None:
-            _check_writable(path)
+    return runner.read_baseline(args.baseline) if args.baseline else None
+
+
+def _prepare_run(scenario, args: argparse.Namespace, baseline: dict[str, Any] | None):
+    """``runner.prepare`` with errors that name the flag which caused them."""
+    from sjrl import runner
+
     try:
         with _input_stage():
             setup = runner.prepare(scenario)
@@ -410,61 +467,33 @@ def cmd_run(args: argparse.Namespace) -> int:
         reason = runner.baseline_mismatch(runner.describe(scenario, setup), baseline)
         if reason is not None:
             raise UsageError(f"--baseline {args.baseline}: {reason}")
-
-    if scenario.execution.mode != "physics" and (out_spec.poses or out_spec.record):
+    if scenario.execution.mode != "physics" and (scenario.output.poses or scenario.output.record):
         raise UsageError('--poses and --record need [execution] mode = "physics"')
-    # The first seed keeps its trace when any per-run file is asked for.
-    keep_trace = any(p is not None for p in (out_spec.trace, out_spec.poses, out_spec.record))
-    summary = runner.run_scenario(
-        scenario,
-        progress=not args.quiet,
-        keep_trace_of_first_seed=keep_trace,
-        setup=setup,
-    )
-    first = summary["first_seed"]
-    out = sys.stdout
-    if not args.quiet:
-        print(format_summary(summary), file=out)
+    return setup
+
+
+def _write_run_outputs(scenario, setup, summary: dict[str, Any]) -> list[tuple[str, Path]]:
+    """Write the run's trace, JSON summary and heatmap; (what, path) of every file."""
+    from sjrl import runner
+
+    out, first = scenario.output, summary["first_seed"]
     written = []
-    if scenario.output.trace is not None:
+    if out.trace is not None:
         from sjrl.trace import write_trace
 
-        written.append(("trace", write_trace(first["trace"], scenario.output.trace)))
-    if scenario.output.json is not None:
-        _write_json(scenario.output.json, runner.summary_json(summary))
-        written.append(("summary", scenario.output.json))
-    if scenario.output.heatmap is not None:
+        written.append(("trace", write_trace(first["trace"], out.trace)))
+    if out.json is not None:
+        _write_json(out.json, runner.summary_json(summary))
+        written.append(("summary", out.json))
+    if out.heatmap is not None:
         from sjrl.metrics import wait_heatmap
 
-        path = wait_heatmap(
-            setup.map,
-            first["wait_count"],
-            scenario.output.heatmap,
-            model=scenario.model,
-            planner=scenario.planner.name,
-        )
+        path = wait_heatmap(setup.map, first["wait_count"], out.heatmap, model=scenario.model,
+                            planner=scenario.planner.name)  # fmt: skip
         written.append(("heatmap", path))
-    for what in ("poses", "record"):
-        if getattr(out_spec, what) is not None:
-            written.append((what, getattr(out_spec, what)))
-
-    code = EXIT_OK
-    if baseline is not None:
-        result = runner.check_baseline(summary, baseline, args.tolerance, args.sigmas)
-        print(result.line, file=out)
-        code = EXIT_OK if result.passed else EXIT_GATE
-    if args.save_baseline:
-        document = runner.make_baseline(
-            summary,
-            relative=runner.DEFAULT_RELATIVE if args.tolerance is None else args.tolerance,
-            sigmas=runner.DEFAULT_SIGMAS if args.sigmas is None else args.sigmas,
-        )
-        _write_json(Path(args.save_baseline), document)
-        written.append(("baseline", Path(args.save_baseline)))
-    if not args.quiet:
-        for what, path in written:
-            print(f"wrote {what}: {path}", file=out)
-    return code
+    # The executor wrote these while it ran.
+    written += [(what, getattr(out, what)) for what in ("poses", "record") if getattr(out, what)]
+    return written
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -474,7 +503,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise UsageError(f"--jobs: must be a positive integer, got {args.jobs}")
     scenario = load_scenario(args.scenario).with_overrides(
-        agents=args.agents, steps=args.steps, seeds=args.num_seeds
+        agents=args.agents, steps=args.steps, seeds=_seeds(args)
     )
     pairs = tuple(compare.parse_pair(text) for text in args.pairs)
     sweep = compare.variants(scenario, pairs, tuple(args.modes), tuple(args.levels))
@@ -532,7 +561,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from sjrl import evaluate
-    from sjrl.scenario import ScenarioError, load_scenario
+    from sjrl.scenario import load_scenario
 
     scenario = load_scenario(args.scenario).with_overrides(steps=args.steps, seeds=_seeds(args))
     if args.graph is not None:
@@ -581,7 +610,8 @@ def cmd_map(args: argparse.Namespace) -> int:
 
     with _input_stage():
         m = load_map(args.spec)
-    print("\n".join(m.grid_lines()) if args.plain else m.render())
+    if not args.quiet:
+        print("\n".join(m.grid_lines()) if args.plain else m.render())
     print(
         f"{m.name}: {m.height}x{m.width}, {m.num_vertices} free cells, "
         f"{m.endpoints.size} endpoints (E), {m.stations.size} stations (S)"
@@ -605,6 +635,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
         # the trace is invalid either way, and a CI job needs exit 1, not a traceback.
         violations = [f"malformed trace: {type(err).__name__}: {err}"]
     if not violations:
+        if args.quiet:
+            return EXIT_OK
         print(
             f"OK: {trace['num_agents']} agents, {trace['steps']} steps, "
             f"throughput {float(trace['throughput']):.4f}"
@@ -732,10 +764,6 @@ def keep_freed_memory() -> bool:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code (the console script exits with it)."""
-    from sjrl.grid import MapError
-    from sjrl.guidance import GuidanceError
-    from sjrl.runner import BaselineError
-    from sjrl.scenario import ScenarioError
 
     keep_freed_memory()
     parser = build_parser()
@@ -767,9 +795,6 @@ def _input_stage():
     Only around code that reads user input: a ValueError elsewhere (e.g. an IllegalMove
     from a planner) is a bug and keeps its traceback.
     """
-    from sjrl.grid import MapError
-    from sjrl.guidance import GuidanceError
-    from sjrl.scenario import ScenarioError
 
     try:
         yield

@@ -10,13 +10,13 @@ plans run on differential-drive robots that are delayed, slowed and stopped?
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing
-import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from sjrl.scenario import DISPATCH_MODES, DISTURBANCE_LEVELS, PLANNERS, Scenario, ScenarioError
+from sjrl.errors import ScenarioError
+from sjrl.pool import map_units
+from sjrl.registry import DISPATCH_MODES, DISTURBANCE_LEVELS, PLANNERS, default_planner
+from sjrl.scenario import Scenario
 
 # The seed paper's model with its planner, the standard model with PIBT, and the two
 # ablation models that keep one of r2's two ingredients each.
@@ -41,7 +41,7 @@ def parse_pair(text: str) -> tuple[str, str]:
     """``MODEL:PLANNER`` (or ``MODEL`` for its default planner) -> (model, planner)."""
     model, _, planner = text.partition(":")
     if not planner:
-        planner = next((p for p, models in PLANNERS.items() if model in models), "")
+        planner = default_planner(model) if any(model in m for m in PLANNERS.values()) else ""
     if planner not in PLANNERS or model not in PLANNERS[planner]:
         raise ScenarioError(f"--pairs: {text!r} is not a MODEL:PLANNER pair a planner supports")
     return model, planner
@@ -104,15 +104,7 @@ def run_compare(
     scenario: Scenario, sweep: list[Scenario], jobs: int = 1, progress: bool = False
 ) -> dict[str, Any]:
     """Run every variant (in ``jobs`` processes) and return the comparison document."""
-    show = progress and sys.stderr.isatty()
-    if jobs > 1:
-        from sjrl.runner import START_METHOD
-
-        context = multiprocessing.get_context(START_METHOD)
-        with ProcessPoolExecutor(jobs, mp_context=context) as pool:
-            results = list(_progress(pool.map(_run_variant, sweep), len(sweep), show))
-    else:
-        results = list(_progress(map(_run_variant, sweep), len(sweep), show))
+    results = map_units(_run_variant, sweep, jobs, progress, desc="compare", unit="run")
     return {
         "scenario": scenario.name,
         "map": scenario.map.spec(),
@@ -123,14 +115,6 @@ def run_compare(
         "lead": scenario.execution.lead,
         "variants": results,
     }
-
-
-def _progress(iterable, total: int, show: bool):
-    if not show:
-        return iterable
-    from tqdm import tqdm
-
-    return tqdm(iterable, total=total, unit="run", desc="compare", file=sys.stderr)
 
 
 def _mean(variant: dict[str, Any], key: str) -> float:

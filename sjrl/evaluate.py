@@ -24,10 +24,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from sjrl.errors import ScenarioError
 from sjrl.grid import load_map
-from sjrl.scenario import LEARNED_PLANNERS, Scenario, ScenarioError
+from sjrl.registry import EVAL_METHODS, LEARNED_PLANNERS
+from sjrl.scenario import Scenario
 
-METHODS = ("norl", *LEARNED_PLANNERS)
 DEFAULT_AGENTS = tuple(range(32, 321, 32))  # the paper's 32..320 in steps of 32
 
 
@@ -209,9 +210,9 @@ def choose_methods(
     found = {**find_checkpoints(folder, scenario), **explicit}
     chosen: dict[str, Path | None] = {}
     skipped = []
-    for method in requested or METHODS:
-        if method not in METHODS:
-            raise ScenarioError(f"--methods: unknown method {method!r} ({', '.join(METHODS)})")
+    for method in requested or EVAL_METHODS:
+        if method not in EVAL_METHODS:
+            raise ScenarioError(f"--methods: unknown method {method!r} ({', '.join(EVAL_METHODS)})")
         if method == "norl":
             chosen[method] = None
         elif method in found:

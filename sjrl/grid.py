@@ -11,6 +11,7 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, get_type_hints
@@ -18,15 +19,13 @@ from typing import Any, get_type_hints
 import numpy as np
 from scipy import ndimage
 
+from sjrl.errors import MapError
+
 # Orientation deltas (row, col) for 0=E, 1=S, 2=W, 3=N.
 DELTAS = np.array([(0, 1), (1, 0), (0, -1), (-1, 0)], dtype=np.int64)
 
 FREE_CHARS = frozenset(".ES")
 BLOCKED_CHARS = frozenset("@T")
-
-
-class MapError(ValueError):
-    """A map file or map specification that cannot be used; the message names where."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -645,20 +644,48 @@ def generate(spec: str) -> Map:
     return made
 
 
-def load_map(spec: str, base_dir: Path | None = None) -> Map:
-    """A map from a .map file or a generator spec (see :func:`generate`).
+def shipped_maps() -> dict[str, Path]:
+    """The benchmark maps that ship with sjrl (``sjrl/maps``, sources and licences in its
+    SOURCES.md), by name: ``{"warehouse_small": PATH, ...}``."""
+    folder = resources.files("sjrl.maps")
+    return {
+        Path(entry.name).stem: Path(str(entry))
+        for entry in sorted(folder.iterdir(), key=lambda e: e.name)
+        if entry.name.endswith(".map")
+    }
 
-    ``spec`` is read as a file when it names an existing file (relative to ``base_dir``
-    when given, e.g. the scenario's folder) or ends with ``.map``; anything else is a
-    generator spec. MapError "map file not found: PATH" for a missing .map file.
+
+def map_path(spec: str, base_dir: Path | None = None) -> Path | None:
+    """The file a map spec names, or None for a generator spec.
+
+    An existing file (relative to ``base_dir`` when given, e.g. the scenario's folder)
+    comes first, then the name of a shipped map (``warehouse_small``); any other spec
+    ending in ``.map`` is a missing file (MapError "map file not found: PATH").
     """
     path = Path(spec).expanduser()
     if base_dir is not None and not path.is_absolute():
         path = Path(base_dir) / path
     if path.is_file():
-        return Map.from_file(path)
+        return path
+    shipped = shipped_maps().get(spec.strip())
+    if shipped is not None:
+        return shipped
     if spec.strip().lower().endswith(".map"):
         raise MapError(f"map file not found: {path}")
+    return None
+
+
+def load_map(spec: str, base_dir: Path | None = None) -> Map:
+    """A map from a .map file, a shipped map's name or a generator spec (:func:`generate`);
+    see :func:`map_path` for which it is."""
+    path = map_path(spec, base_dir)
+    if path is not None:
+        return Map.from_file(path)
+    if spec.strip().partition(":")[0].strip() not in GENERATOR_NAMES:
+        raise MapError(
+            f"unknown generator or map {spec!r}: not a file, a shipped map "
+            f"({', '.join(shipped_maps())}) or a generator ({', '.join(GENERATOR_NAMES)})"
+        )
     return generate(spec)
 
 

@@ -26,6 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
+from sjrl.errors import GuidanceError
 from sjrl.grid import Map
 
 WAIT = 4
@@ -46,10 +47,6 @@ MIN_SLOTS = 16
 
 # Float64 scratch that one batched vertex-graph Dijkstra call may allocate.
 _SCRATCH_BYTES = 32 * 2**20
-
-
-class GuidanceError(ValueError):
-    """A guidance graph that cannot be used; the message names the source and the fault."""
 
 
 # Guidance graphs ----------------------------------------------------------------------

@@ -22,9 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sjrl.episode import Episode
 from sjrl.grid import Map
 from sjrl.guidance import HeuristicTable
-from sjrl.planners.causal_pibt import CausalPIBT
+from sjrl.planners import Planner
 from sjrl.world import World
 
 
@@ -38,7 +39,7 @@ class Headroom:
     deviations: int  # of those, the ones it moved off NORL's choice
 
 
-def _branch(world: World, planner: CausalPIBT) -> tuple[World, CausalPIBT]:
+def _branch(world: World, planner: Planner) -> tuple[World, Planner]:
     """A copy of the simulation that shares the read-only map, model and tables."""
     shared = (world.map, world.model, planner.heuristic, planner.guidance)
     return copy.deepcopy((world, planner), {id(x): x for x in shared})
@@ -51,9 +52,9 @@ def _goals_ahead(world, planner, proposals, horizon: int, draw: int) -> int:
     world.goal_stream.rng = np.random.default_rng([world.seed, world.t, draw])
     planner.rng = np.random.default_rng([world.seed, world.t, draw, 1])
     start = world.finished
-    world.step(planner.plan(world, proposals))
-    for _ in range(horizon - 1):
-        world.step(planner.plan(world))
+    episode = Episode(world, planner)
+    episode.step(proposals)
+    episode.run(horizon - 1)
     return world.finished - start
 
 
@@ -103,19 +104,23 @@ def lookahead_headroom(
     if horizon < 1 or steps < 1 or draws < 1 or per_step < 0:
         raise ValueError(f"need horizon, steps, draws >= 1 and per_step >= 0, got {horizon}, "
                          f"{steps}, {draws}, {per_step}")  # fmt: skip
-    norl = World(map_, "r2", agents, seed=seed)
-    planner = CausalPIBT(norl, heuristic, w, seed)
-    for _ in range(steps):
-        norl.step(planner.plan(norl))
-    world = World(map_, "r2", agents, seed=seed)
-    planner = CausalPIBT(world, heuristic, w, seed)
+
+    def norl() -> Episode:
+        return Episode.start(map_, "r2", agents, seed, "causal_pibt", heuristic, w)
+
+    episode = norl()
+    world, planner = episode.world, episode.planner
     pick = np.random.default_rng([seed, 5])
     decisions = deviations = 0
-    for _ in range(steps):
+
+    def oracle(_: Episode) -> np.ndarray:
+        nonlocal decisions, deviations
         free = np.flatnonzero(planner.free(world))
         chosen = pick.choice(free, min(per_step, free.size), replace=False)
         proposals = _oracle_proposals(world, planner, chosen, horizon, draws)
         decisions += chosen.size
         deviations += int((proposals >= 0).sum())
-        world.step(planner.plan(world, proposals))
-    return Headroom(norl.throughput, world.throughput, decisions, deviations)
+        return proposals
+
+    episode.run(steps, oracle)
+    return Headroom(norl().run(steps).throughput, episode.throughput, decisions, deviations)

@@ -1,4 +1,4 @@
-"""The four motion models of DESIGN.md section 3: legal actions and transitions.
+"""The four motion models of docs/architecture.md section 3: legal actions and transitions.
 
 Rotation models (``r2``, ``rotation``) use the League of Robot Runners actions
 ``FW, CR, CCR, W``; vertex models (``robust``, ``standard``) move ``E, S, W, N`` or wait.

@@ -9,12 +9,11 @@ runs every seed (in parallel processes when ``jobs > 1``) and returns the summar
 
 from __future__ import annotations
 
-import multiprocessing
+import functools
 import os
 import sys
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,28 +21,21 @@ from typing import Any
 import numpy as np
 
 import sjrl
+from sjrl.episode import Episode
+from sjrl.errors import BaselineError, CheckpointError, GuidanceError
 from sjrl.grid import Map, load_map
-from sjrl.guidance import GuidanceError, HeuristicTable, cost_digest, resolve
+from sjrl.guidance import HeuristicTable, cost_digest, resolve
 from sjrl.kinematics import get_model
 from sjrl.metrics import mean_pairwise_distance, seed_stats
-from sjrl.planners import make_planner
-from sjrl.scenario import GUIDANCE_NAMED, Scenario, check_agents_fit
-from sjrl.world import World
+from sjrl.pool import map_units
+from sjrl.registry import GUIDANCE_NAMED
+from sjrl.scenario import Scenario, check_agents_fit
 
 CACHE_ENV = "SJRL_CACHE_DIR"
 """Environment variable naming the heuristic cache folder; empty disables the cache."""
 
 # Per-seed figures that the summary reports as {mean, std, per_seed}, in table order.
 SEED_FIGURES = ("throughput", "finished", "planner_ms_per_step", "wait_fraction", "mpd", "wall_s")
-
-# On Linux workers are forked: they inherit the imported modules and numba's compiled
-# planners instead of importing them again. Measured (2 seeds x 1 step, 2 jobs, total
-# wall): fork 0.23-0.33 s, forkserver 1.1-2.4 s, spawn 1.3-2.6 s. Fork also spares library
-# callers the `if __name__ == "__main__"` guard. It is safe here because the parent holds
-# no threads when the pool starts (ProcessPoolExecutor forks all workers at the first
-# submit, and the progress bar is created after that). Elsewhere (macOS system
-# frameworks are not fork-safe) the platform's default is used.
-START_METHOD = "fork" if sys.platform.startswith("linux") else None
 
 
 def cache_dir() -> Path | None:
@@ -93,18 +85,13 @@ def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
     guidance_source = str(scenario.planner.guidance)
     policy = None
     if scenario.planner.checkpoint is not None:
-        from sjrl.learn.train import load_trained  # torch only for learned planners
+        from sjrl.learn.policy import load_trained  # torch only for learned planners
 
         trained_guidance, policy = load_trained(
             scenario.planner.checkpoint, grid_map, scenario.model
         )
         if trained_guidance is not None and scenario.planner.checkpoint_graph:
             guidance, guidance_source = trained_guidance, str(scenario.planner.checkpoint)
-    if scenario.execution.mode == "physics":
-        # Robot and disturbance settings that only make sense together fail here, early.
-        from physics.executor import settings
-
-        settings(scenario)
     rotations = get_model(scenario.model).rotates
     heuristic = HeuristicTable(grid_map, guidance, rotations, cache_dir=cache_dir())
     heuristic_s = heuristic.build_seconds
@@ -129,7 +116,7 @@ def resolve_guidance(spec: str | Path, grid_map: Map, model: str) -> np.ndarray:
     fit or holds no graph."""
     if spec in GUIDANCE_NAMED or str(spec).endswith(".npy"):
         return resolve(str(spec), grid_map)
-    from sjrl.learn.checkpoint import CheckpointError, load
+    from sjrl.learn.checkpoint import load
 
     try:
         graph = load(spec, grid_map, model).guidance
@@ -143,8 +130,14 @@ def resolve_guidance(spec: str | Path, grid_map: Map, model: str) -> np.ndarray:
 def _warm_up(scenario: Scenario, grid_map: Map, guidance: np.ndarray, heuristic, policy) -> None:
     """Plan one throwaway timestep so that loading numba's compiled planners (~0.3 s)
     is not billed to the first seed's planner time. Touches no state a run uses."""
-    world = World(grid_map, scenario.model, scenario.agents.count, 0, scenario.agents.tasks)
-    make_planner(scenario.planner.name, world, heuristic, guidance, 0, policy).plan(world)
+    _episode(scenario, grid_map, heuristic, guidance, policy, seed=0).step()
+
+
+def _episode(scenario: Scenario, grid_map: Map, heuristic, guidance, policy, seed: int) -> Episode:
+    """The scenario's world and planner for one seed."""
+    agents = scenario.agents
+    return Episode.start(grid_map, scenario.model, agents.count, seed, scenario.planner.name,
+                         heuristic, guidance, policy, agents.tasks)  # fmt: skip
 
 
 def run_seed(
@@ -172,18 +165,12 @@ def run_seed(
         heuristic_before, cached = 0.0, setup.heuristic_cached
     else:
         heuristic_before, cached = setup.heuristic.build_seconds, True
-    world = World(setup.map, scenario.model, scenario.agents.count, seed, scenario.agents.tasks)
-    planner = make_planner(
-        scenario.planner.name, world, setup.heuristic, setup.guidance, seed, setup.policy
-    )
-    step_s = np.empty(scenario.run.steps, dtype=np.float64)
+    episode = _episode(scenario, setup.map, setup.heuristic, setup.guidance, setup.policy, seed)
+    world = episode.world
 
     def plan_step() -> np.ndarray:
         """Plan and commit one timestep; the agents that finished a goal."""
-        t0 = time.perf_counter()
-        actions = planner.plan(world)
-        step_s[world.t] = time.perf_counter() - t0
-        arrived = world.step(actions)
+        arrived = episode.step()
         if on_step is not None:
             on_step()
         return arrived
@@ -191,19 +178,25 @@ def run_seed(
     physical = None
     if scenario.execution.mode == "physics":
         # The one place where sjrl reaches the physics package, and only when asked to.
-        from physics.executor import execute
+        from sjrl.physics.executor import execute
 
+        execution = scenario.execution
         physical = execute(
-            scenario,
             world,
             plan_step,
-            seed,
+            scenario.robot.params(),
+            scenario.disturbance.params(),
+            dispatch=execution.dispatch,
+            lead=execution.lead,
+            steps=scenario.run.steps,
+            seed=seed,
             poses_path=scenario.output.poses if keep_trace else None,
             record_path=scenario.output.record if keep_trace else None,
         )
     else:
         for _ in range(scenario.run.steps):
             plan_step()
+    step_s = np.array(episode.plan_s)
     positions, _ = world.history
     result: dict[str, Any] = {
         "seed": seed,
@@ -225,8 +218,9 @@ def run_seed(
     return result
 
 
-def _run_seed_job(scenario: Scenario, seed: int, keep_trace: bool) -> dict[str, Any]:
+def _run_seed_job(scenario: Scenario, seed_and_keep: tuple[int, bool]) -> dict[str, Any]:
     """Worker entry point (module level so that a process pool can pickle it)."""
+    seed, keep_trace = seed_and_keep
     return run_seed(scenario, seed, keep_trace=keep_trace)
 
 
@@ -290,26 +284,9 @@ def _run_sequential(scenario, seeds, keep, setup, show) -> list[dict[str, Any]]:
 
 
 def _run_parallel(scenario, seeds, keep, jobs, show) -> list[dict[str, Any]]:
-    context = multiprocessing.get_context(START_METHOD)
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
-        futures = [
-            pool.submit(_run_seed_job, scenario, seed, keep_trace)
-            for seed, keep_trace in zip(seeds, keep, strict=True)
-        ]
-        if show:
-            from concurrent.futures import as_completed
-
-            from tqdm import tqdm
-
-            for _ in tqdm(
-                as_completed(futures),
-                total=len(futures),
-                unit="seed",
-                desc=f"{len(seeds)} seeds on {jobs} processes",
-                file=sys.stderr,
-            ):
-                pass
-        return [f.result() for f in futures]
+    job = functools.partial(_run_seed_job, scenario)
+    return map_units(job, list(zip(seeds, keep, strict=True)), jobs, progress=show, unit="seed",
+                     desc=f"{len(seeds)} seeds on {jobs} processes")  # fmt: skip
 
 
 def describe(scenario: Scenario, setup: Setup) -> dict[str, Any]:
@@ -353,8 +330,11 @@ def _summarize(
         summary["disturbance"] = scenario.to_dict()["disturbance"]
         physical = [r["physical"] for r in results]
         summary["physical"] = {
-            key: (seed_stats([p[key] for p in physical])
-                  if isinstance(value, int | float) and not isinstance(value, bool) else value)
+            key: (
+                seed_stats([p[key] for p in physical])
+                if isinstance(value, int | float) and not isinstance(value, bool)
+                else value
+            )
             for key, value in physical[0].items()
         }
     return summary
@@ -374,10 +354,6 @@ BASELINE_FORMAT = "sjrl-baseline/1"
 # What must agree between a run and its baseline for the comparison to mean anything.
 # Map and guidance are compared by content, so that moving a file changes nothing.
 BASELINE_KEYS = ("map_digest", "model", "planner", "guidance_digest", "agents", "steps", "seeds")
-
-
-class BaselineError(ValueError):
-    """A baseline file that cannot be read, or belongs to another configuration."""
 
 
 def make_baseline(

@@ -11,147 +11,42 @@ command-line overrides resolve relative to the working directory.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import numbers
 import tomllib
-from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from sjrl.grid import GENERATOR_NAMES
+from sjrl.errors import ParamError, ScenarioError
+from sjrl.grid import GENERATOR_NAMES, shipped_maps
+from sjrl.physics.params import DisturbanceParams, RobotParams, level
+from sjrl.registry import (
+    CHECKPOINT_PLANNERS,
+    DEFAULT_MODEL,
+    DISPATCH_MODES,
+    DISTURBANCE_LEVELS,
+    DISTURBANCE_NUMBERS,
+    EXECUTION_MODES,
+    FIDELITIES,
+    GUIDANCE_NAMED,
+    LEARNED_PLANNERS,
+    MODELS,
+    PLANNERS,
+    REWARDS,
+    ROBOT_NUMBERS,
+    ROBOT_PRESETS,
+    SHIELDS,
+    default_planner,
+)
 
-MODELS = ("r2", "rotation", "robust", "standard")
-
-# Planner name -> the models it can plan for. The first planner listed for a model is
-# that model's default planner.
-PLANNERS: dict[str, tuple[str, ...]] = {
-    "causal_pibt": ("r2", "robust"),
-    "nvcs": ("r2", "robust"),
-    "nacs": ("r2", "robust"),
-    "pibt": ("standard", "rotation"),
-    # Learned: Causal PIBT with a trained agent policy and/or guidance graph (checkpoint).
-    "sarl": ("r2", "robust"),
-    "serl": ("r2", "robust"),
-    "sjrl": ("r2", "robust"),
-    "cmaes": ("r2", "robust"),
-}
-LEARNED_PLANNERS = ("sarl", "serl", "sjrl", "cmaes")
-TRAIN_METHODS = ("sarl", "serl", "sjrl", "cmaes")
-# The planners an agent policy is trained within ([train] shield; the ablation's naive
-# shields run such a policy with `[planner] name = "nvcs" | "nacs"` and a checkpoint).
-SHIELDS = ("causal_pibt", "nvcs", "nacs")
-# The agent policy's reward ([train] reward): the seed's own + mean of the 5x5 view, or own.
-REWARDS = ("shared", "own")
-CHECKPOINT_PLANNERS = (*LEARNED_PLANNERS, "nvcs", "nacs")
-
-DEFAULT_MODEL = "r2"
 DEFAULT_STEPS = 512
-TASKS_UNIFORM = "uniform"
-GUIDANCE_NAMED = ("uniform", "expert")
-GUIDANCE_CHOICES = '"uniform", "expert", a .npy file or a checkpoint (its trained graph)'
-EXECUTION_MODES = ("grid", "physics")
-DISPATCH_MODES = ("adg", "timed")
 DEFAULT_LEAD = 10
-ROBOT_PRESETS = ("default", "smart")
-FIDELITIES = ("planar", "wheels")
-# [robot] keys that override a preset's numbers (metres, seconds, radians); the names are
-# the fields of physics.robot.RobotParams.
-ROBOT_NUMBERS = (
-    "cell",
-    "radius",
-    "wheel_radius",
-    "track",
-    "v_max",
-    "a_max",
-    "jerk_max",
-    "yaw_rate_max",
-    "yaw_acc_max",
-    "yaw_jerk_max",
-    "physics_dt",
-    "control_dt",
-    "pos_tol",
-    "yaw_tol",
-)
-DISTURBANCE_LEVELS = ("none", "delay10", "delay30", "low", "medium", "high")
-# [disturbance] keys that override a level's numbers (fields of
-# physics.disturbances.DisturbanceParams); probabilities in [0, 1], the rest >= 0.
-DISTURBANCE_NUMBERS = (
-    "delay_prob",
-    "delay_min",
-    "delay_max",
-    "speed_min",
-    "speed_max",
-    "stop_rate",
-    "stop_min",
-    "stop_max",
-    "wheel_noise",
-)
-
-# Keys per table, in documentation order (also the order of "valid: ..." hints).
-TABLES: dict[str, tuple[str, ...]] = {
-    "map": ("file", "generator"),
-    "agents": ("count", "tasks"),
-    "model": ("name",),
-    "planner": ("name", "guidance", "checkpoint", "checkpoint_graph"),
-    "run": ("steps", "seeds", "jobs"),
-    "execution": ("mode", "dispatch", "lead"),
-    "robot": ("preset", "fidelity", "merge_forward", *ROBOT_NUMBERS),
-    "disturbance": ("level", *DISTURBANCE_NUMBERS),
-    "output": ("trace", "json", "heatmap", "poses", "record"),
-    "train": (
-        "method", "iterations", "rollout_steps", "rollouts", "lr", "seed", "popsize",
-        "scoring_seeds", "warmup", "shield", "reward", "workers", "out",
-    ),  # fmt: skip
-}
-# Tables and keys that later issues will add; naming them gets "not supported yet"
-# rather than "unknown", so a user knows the spelling is right.
-RESERVED_TABLES: tuple[str, ...] = ()
-
-
-class ScenarioError(ValueError):
-    """A scenario that cannot be used. ``str()`` is one line naming file, table and key.
-
-    ``source`` is the scenario file (None for dict scenarios), ``table`` and ``key`` the
-    place (None where not applicable), ``reason`` the bare complaint without a location.
-    """
-
-    def __init__(
-        self,
-        reason: str,
-        *,
-        table: str | None = None,
-        key: str | None = None,
-        source: str | None = None,
-        where: str | None = None,
-    ) -> None:
-        self.reason = reason
-        self.table = table
-        self.key = key
-        self.source = source
-        # `where` overrides the "[table] key" location (a command-line flag, or "" when
-        # the reason already says where, as in "unknown key 'x' in [run]").
-        if where is None:
-            where = f"[{table}] {key}" if table and key else f"[{table}]" if table else ""
-        self.where = where
-        super().__init__(self._text())
-
-    def _text(self) -> str:
-        parts = [p for p in (self.source, self.where) if p]
-        return ": ".join([*parts, self.reason])
-
-    def __str__(self) -> str:
-        return self._text()
-
-    def located(self, source: str | Path | None) -> ScenarioError:
-        """The same error, attributed to a scenario file."""
-        return ScenarioError(
-            self.reason,
-            table=self.table,
-            key=self.key,
-            source=None if source is None else str(source),
-            where=self.where,
-        )
+TASKS_UNIFORM = "uniform"
+GUIDANCE_CHOICES = '"uniform", "expert", a .npy file or a checkpoint (its trained graph)'
+CHECKPOINT_HINT = 'give one with [planner] checkpoint = "models/policies/NAME" or --checkpoint PATH'
 
 
 # Value checks --------------------------------------------------------------------------
@@ -255,13 +150,56 @@ def _generator(value: Any, table: str = "map", key: str = "generator") -> str:
     return value
 
 
+# Readers: TOML value -> field value, for the fields that need more than a type check -----
+Reader = Callable[[Any, Path, str, str], Any]
+
+
+def _reads(reader: Reader, default: Any = None) -> Any:
+    """A dataclass field whose TOML value ``reader(value, base_dir, table, key)`` turns
+    into the field's value (paths resolve against the scenario's folder)."""
+    return field(default=default, metadata={"read": reader})
+
+
+def _optional_path(value: Any, base_dir: Path, table: str, key: str) -> Path | None:
+    value = _string(value, table, key)
+    return base_dir / value if value else None
+
+
+def _map_file(value: Any, base_dir: Path, table: str, key: str) -> Path:
+    value = _string(value, table, key)
+    if not value:
+        raise ScenarioError("must not be empty", table=table, key=key)
+    path = base_dir / value
+    # The name of a shipped map (warehouse_small) where no such file exists.
+    return path if path.exists() else shipped_maps().get(value, path)
+
+
+def _tasks(value: Any, base_dir: Path, table: str, key: str) -> str | Path:
+    value = _string(value, table, key)
+    if value == TASKS_UNIFORM:
+        return value
+    if not value:
+        raise ScenarioError('must be "uniform" or a path to a task file, got ""', table=table,
+                            key=key)  # fmt: skip
+    return base_dir / value
+
+
+def _guidance(value: Any, base_dir: Path, table: str = "planner", key: str = "guidance"):
+    value = _string(value, table, key)
+    if value in GUIDANCE_NAMED:
+        return value
+    if not value:
+        raise ScenarioError(f'must be {GUIDANCE_CHOICES}, got ""', table=table, key=key)
+    return base_dir / value
+
+
 # The tables ----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class MapSpec:
     """Where the map comes from: exactly one of a Moving-AI ``.map`` file or a generator."""
 
-    file: Path | None = None
-    generator: str | None = None
+    file: Path | None = _reads(_map_file)
+    generator: str | None = _reads(lambda value, _, table, key: _generator(value, table, key))
 
     def __post_init__(self) -> None:
         if (self.file is None) == (self.generator is None):
@@ -291,7 +229,7 @@ class AgentsSpec:
 
     count: int
     # "uniform" (the seeded uniform stream) or the resolved path of a task file.
-    tasks: str | Path = TASKS_UNIFORM
+    tasks: str | Path = _reads(_tasks, TASKS_UNIFORM)
 
     def __post_init__(self) -> None:
         _positive_int(self.count, "agents", "count")
@@ -312,8 +250,8 @@ class PlannerSpec:
     name: str = "causal_pibt"
     # "uniform", "expert", the resolved path of a .npy array w[V, 5], or of a checkpoint
     # whose trained graph to use (models/policies/NAME).
-    guidance: str | Path = "uniform"
-    checkpoint: Path | None = None
+    guidance: str | Path = _reads(_guidance, "uniform")
+    checkpoint: Path | None = _reads(_optional_path)
     # Whether the checkpoint's trained graph (if it has one) replaces `guidance`; false
     # takes only its agent policy, e.g. to run one method's agent on another's graph.
     checkpoint_graph: bool = True
@@ -326,8 +264,7 @@ class PlannerSpec:
             elif not self.guidance.with_suffix(".json").is_file():
                 state = "not found" if not self.guidance.exists() else "not a checkpoint"
                 raise ScenarioError(
-                    f"{state}: {self.guidance} (a .npy array or a checkpoint "
-                    "models/policies/NAME)",
+                    f"{state}: {self.guidance} (a .npy array or a checkpoint models/policies/NAME)",
                     table="planner",
                     key="guidance",
                 )
@@ -347,7 +284,8 @@ class PlannerSpec:
             if self.name not in CHECKPOINT_PLANNERS:
                 raise ScenarioError(
                     f"planner {self.name} takes no checkpoint (only "
-                    f"{', '.join(CHECKPOINT_PLANNERS)} do)",
+                    f"{', '.join(CHECKPOINT_PLANNERS)} do); name the planner that was "
+                    "trained, e.g. --planner sarl",
                     table="planner",
                     key="checkpoint",
                 )
@@ -356,7 +294,7 @@ class PlannerSpec:
                 _existing_file(self.checkpoint, "planner", "checkpoint", "checkpoint")
         elif self.name in LEARNED_PLANNERS:
             raise ScenarioError(
-                f"planner {self.name} needs a trained checkpoint (models/policies/NAME)",
+                f"planner {self.name} needs a trained checkpoint; {CHECKPOINT_HINT}",
                 table="planner",
                 key="checkpoint",
             )
@@ -367,7 +305,7 @@ class RunSpec:
     """How long to run, with which seeds (one run per seed), on how many processes."""
 
     steps: int = DEFAULT_STEPS
-    seeds: tuple[int, ...] = (0,)
+    seeds: tuple[int, ...] = _reads(lambda value, *_: _seeds(value), (0,))
     jobs: int = 1
 
     def __post_init__(self) -> None:
@@ -435,6 +373,15 @@ class RobotSpec:
             if value <= 0:
                 raise ScenarioError(f"must be positive, got {_show(value)}", table="robot", key=key)
 
+    def params(self) -> RobotParams:
+        """The robots' RobotParams; relations between keys (physics_dt dividing
+        control_dt, the wheels inside the chassis, ...) fail here as ``[robot] key``."""
+        overrides: dict[str, Any] = {**dict(self.overrides), "fidelity": self.fidelity}
+        if self.merge_forward is not None:
+            overrides["merge_forward"] = self.merge_forward
+        with _as_scenario_error("robot"):
+            return RobotParams.preset(self.preset, **overrides)
+
 
 @dataclass(frozen=True)
 class DisturbanceSpec:
@@ -447,10 +394,24 @@ class DisturbanceSpec:
         _choice(self.level, DISTURBANCE_LEVELS, "disturbance", "level")
         _numbers(dict(self.overrides), "disturbance")
 
+    def params(self) -> DisturbanceParams:
+        """The level's DisturbanceParams with the overrides (relations fail here)."""
+        with _as_scenario_error("disturbance"):
+            return dataclasses.replace(level(self.level), **dict(self.overrides))
+
+
+@contextlib.contextmanager
+def _as_scenario_error(table: str) -> Iterator[None]:
+    """A ParamError of the physical settings as the ScenarioError of ``[table] field``."""
+    try:
+        yield
+    except ParamError as err:
+        raise ScenarioError(err.reason, table=table, key=err.field) from None
+
 
 @dataclass(frozen=True)
 class TrainSpec:
-    """How ``sjrl train`` trains (DESIGN.md section 8); see docs/learning.md."""
+    """How ``sjrl train`` trains (docs/architecture.md section 8); see docs/learning.md."""
 
     method: str = "sarl"
     iterations: int = 20
@@ -464,10 +425,11 @@ class TrainSpec:
     shield: str = "causal_pibt"  # sarl: the planner the agent policy acts within
     reward: str = "shared"  # sarl, sjrl: "shared" (the seed's, + 5x5 mean) or "own"
     workers: int = 1  # processes for an iteration's rollouts and scoring runs
-    out: Path | None = None  # checkpoint path stem; default models/policies/SCENARIO-METHOD
+    # The checkpoint's path stem; default models/policies/SCENARIO-METHOD.
+    out: Path | None = _reads(_optional_path)
 
     def __post_init__(self) -> None:
-        _choice(self.method, TRAIN_METHODS, "train", "method")
+        _choice(self.method, LEARNED_PLANNERS, "train", "method")
         _choice(self.shield, SHIELDS, "train", "shield")
         _choice(self.reward, REWARDS, "train", "reward")
         if self.shield != "causal_pibt" and self.method != "sarl":
@@ -499,14 +461,14 @@ class TrainSpec:
 class OutputSpec:
     """Files to write; None means do not write it. Paths are already resolved."""
 
-    trace: Path | None = None
-    json: Path | None = None
-    heatmap: Path | None = None
-    poses: Path | None = None  # physics: pose log .npz
-    record: Path | None = None  # physics: rerun recording .rrd
+    trace: Path | None = _reads(_optional_path)
+    json: Path | None = _reads(_optional_path)
+    heatmap: Path | None = _reads(_optional_path)
+    poses: Path | None = _reads(_optional_path)  # physics: pose log .npz
+    record: Path | None = _reads(_optional_path)  # physics: rerun recording .rrd
 
     def __post_init__(self) -> None:
-        for key in TABLES["output"]:
+        for key in (f.name for f in fields(self)):
             value = getattr(self, key)
             if value is not None and not isinstance(value, Path):
                 raise ScenarioError(f"must be a path, got {_show(value)}", table="output", key=key)
@@ -541,208 +503,176 @@ class Scenario:
             )
         if not isinstance(self.name, str) or not self.name:
             raise ScenarioError("a scenario name must be a non-empty string")
+        if self.execution.mode == "physics":
+            # Settings that only make sense together fail when the scenario is read.
+            self.robot.params()
+            self.disturbance.params()
 
-    def with_overrides(
-        self,
-        agents: int | None = None,
-        seeds: int | Sequence[int] | None = None,
-        steps: int | None = None,
-        map: str | None = None,  # the flag is called --map
-        model: str | None = None,
-        planner: str | None = None,
-        guidance: str | None = None,
-        jobs: int | None = None,
-        trace: str | Path | None = None,
-        json: str | Path | None = None,
-        heatmap: str | Path | None = None,
-        poses: str | Path | None = None,
-        record: str | Path | None = None,
-    ) -> Scenario:
-        """A copy with command-line flags applied (None keeps the scenario's value).
+    def with_overrides(self, **flags: Any) -> Scenario:
+        """A copy with command-line flags applied; a flag of None keeps the scenario's value.
 
-        Paths here resolve relative to the working directory, as a shell user expects.
-        ``map`` is a file if it ends in ``.map`` or names an existing file, else a
-        generator spec. ``seeds`` is an int n (seeds 0..n-1) or a list of seeds. An empty
-        string for an output disables that output. ``--model`` without ``--planner``
-        switches a planner that was the old model's default to the new model's default.
-        Errors name the flag: ``--agents: must be a positive integer, got -3``.
+        The flags are the keys of :data:`FLAG_KEYS`. Paths here resolve relative to the
+        working directory, as a shell user expects. ``map`` is a file if it ends in
+        ``.map`` or names an existing file, a shipped map's name, or else a generator
+        spec. ``seeds`` is an int n (seeds 0..n-1) or a list of seeds. An empty string for
+        an output disables that output. ``model`` without ``planner`` switches a planner
+        that was the old model's default to the new model's default. Errors name the
+        flag: ``--agents: must be a positive integer, got -3``.
         """
-        flags = {
-            "agents": agents,
-            "seeds": seeds,
-            "steps": steps,
-            "map": map,
-            "model": model,
-            "planner": planner,
-            "guidance": guidance,
-            "jobs": jobs,
-            "trace": trace,
-            "json": json,
-            "heatmap": heatmap,
-            "poses": poses,
-            "record": record,
-        }
-        given = {flag for flag, value in flags.items() if value is not None}
-        if not given:
+        unknown = sorted(set(flags) - set(FLAG_KEYS))
+        if unknown:
+            raise TypeError(f"with_overrides() got unknown flags {', '.join(unknown)}")
+        flags = {flag: value for flag, value in flags.items() if value is not None}
+        if not flags:
             return self
-        # Which flag to blame for an error raised at [table] key.
-        blame = {
-            ("agents", "count"): "agents",
-            ("run", "seeds"): "seeds",
-            ("run", "steps"): "steps",
-            ("run", "jobs"): "jobs",
-            ("model", "name"): "model",
-            ("planner", "name"): "planner",
-            ("planner", "guidance"): "guidance",
-            ("output", "trace"): "trace",
-            ("output", "json"): "json",
-            ("output", "heatmap"): "heatmap",
-            ("output", "poses"): "poses",
-            ("output", "record"): "record",
-        }
         try:
             return self._apply(flags)
         except ScenarioError as err:
-            flag = blame.get((err.table, err.key), "map" if err.table == "map" else None)
-            if (err.table, err.key) == ("planner", "name") and flag not in given:
-                flag = "model"  # a planner/model clash that --model caused
-            if flag not in given:
+            flag = _blame(err, flags)
+            if flag is None:
                 raise err.located(self.path) from None
             hint = ""
             if flag == "model" and err.table == "planner":
-                hint = f"; pass --planner {_default_planner(model)} too"
+                hint = f"; pass --planner {default_planner(flags['model'])} too"
             raise ScenarioError(
                 err.reason + hint, table=err.table, key=err.key, where=f"--{flag}"
             ) from None
 
     def _apply(self, flags: dict[str, Any]) -> Scenario:
-        new_map = self.map if flags["map"] is None else _map_from_flag(flags["map"])
-        new_agents = self.agents
-        if flags["agents"] is not None:
-            new_agents = dataclasses.replace(self.agents, count=flags["agents"])
-        new_model = self.model if flags["model"] is None else flags["model"]
-        planner_name = self.planner.name
-        if flags["planner"] is not None:
-            planner_name = flags["planner"]
-        elif (
-            flags["model"] is not None
-            and new_model in MODELS
-            and new_model not in PLANNERS[planner_name]
-            and planner_name == _default_planner(self.model)
+        changes: dict[str, dict[str, Any]] = {}
+        for flag, value in flags.items():
+            table, key = FLAG_KEYS[flag]
+            if table in SPECS and table != "map":
+                read = _field(SPECS[table], key).metadata.get("read")
+                value = str(value) if isinstance(value, Path) else value
+                changes.setdefault(table, {})[key] = (
+                    read(value, Path("."), table, key) if read else value
+                )
+        model = flags.get("model", self.model)
+        planner = changes.setdefault("planner", {})
+        if (
+            "planner" not in flags
+            and model in MODELS
+            and model not in PLANNERS[self.planner.name]
+            and self.planner.name == default_planner(self.model)
         ):
-            planner_name = _default_planner(new_model)
-        guidance: str | Path = self.planner.guidance
-        if flags["guidance"] is not None:
-            guidance = _guidance_value(flags["guidance"], Path("."))
+            planner["name"] = default_planner(model)
         # A checkpoint belongs to the planner that named it: `--planner causal_pibt` on a
         # learned scenario is NORL, not the learned planner's guidance graph.
-        checkpoint = self.planner.checkpoint if planner_name == self.planner.name else None
-        new_planner = dataclasses.replace(
-            self.planner, name=planner_name, guidance=guidance, checkpoint=checkpoint
-        )
-        run_changes = {k: flags[k] for k in ("steps", "seeds", "jobs") if flags[k] is not None}
-        new_run = dataclasses.replace(self.run, **run_changes)
-        out_changes = {
-            k: (Path(flags[k]) if str(flags[k]) else None)
-            for k in TABLES["output"]
-            if flags[k] is not None
+        if planner.get("name", self.planner.name) != self.planner.name:
+            planner.setdefault("checkpoint", None)
+        tables = {
+            name: dataclasses.replace(getattr(self, name), **kv) for name, kv in changes.items()
         }
-        new_output = dataclasses.replace(self.output, **out_changes)
-        return dataclasses.replace(
-            self,
-            map=new_map,
-            agents=new_agents,
-            model=new_model,
-            planner=new_planner,
-            run=new_run,
-            output=new_output,
-        )
+        if "map" in flags:
+            tables["map"] = _map_from_flag(flags["map"])
+        return dataclasses.replace(self, model=model, **tables)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
-        """The scenario as TOML-shaped data with resolved paths (for run summaries).
+        """The scenario as TOML-shaped data with resolved paths (for run summaries); keys
+        whose value is None are left out.
 
         ``parse_scenario(s.to_dict(), s.path, Path("."))`` gives back an equal scenario.
         """
-
-        def text(value: Path | str | None) -> str:
-            return "" if value is None else str(value)
-
-        map_table = (
-            {"file": str(self.map.file)}
-            if self.map.file is not None
-            else {"generator": self.map.generator}
-        )
         return {
-            "map": map_table,
-            "agents": {"count": self.agents.count, "tasks": text(self.agents.tasks)},
-            "model": {"name": self.model},
-            "planner": {
-                "name": self.planner.name,
-                "guidance": text(self.planner.guidance),
-                "checkpoint": text(self.planner.checkpoint),
-                "checkpoint_graph": self.planner.checkpoint_graph,
-            },
-            "run": {"steps": self.run.steps, "seeds": list(self.run.seeds), "jobs": self.run.jobs},
-            "execution": {
-                "mode": self.execution.mode,
-                "dispatch": self.execution.dispatch,
-                "lead": self.execution.lead,
-            },
-            "robot": {
-                "preset": self.robot.preset,
-                "fidelity": self.robot.fidelity,
-                **(
-                    {}
-                    if self.robot.merge_forward is None
-                    else {"merge_forward": self.robot.merge_forward}
-                ),
-                **dict(self.robot.overrides),
-            },
-            "disturbance": {"level": self.disturbance.level, **dict(self.disturbance.overrides)},
-            "train": {
-                "method": self.train.method,
-                "iterations": self.train.iterations,
-                "rollout_steps": self.train.rollout_steps,
-                "rollouts": self.train.rollouts,
-                "lr": self.train.lr,
-                "seed": self.train.seed,
-                "popsize": self.train.popsize,
-                "scoring_seeds": self.train.scoring_seeds,
-                **({} if self.train.warmup is None else {"warmup": self.train.warmup}),
-                "shield": self.train.shield,
-                "reward": self.train.reward,
-                "workers": self.train.workers,
-                "out": text(self.train.out),
-            },
-            "output": {k: text(getattr(self.output, k)) for k in TABLES["output"]},
+            table: {"name": self.model} if table == "model" else _to_table(getattr(self, table))
+            for table in TABLES
         }
 
 
-def _default_planner(model: str | None) -> str:
-    return next((p for p, models in PLANNERS.items() if model in models), "causal_pibt")
+# Which table each spec fills; [model] is the one key Scenario.model.
+SPECS: dict[str, type] = {
+    "map": MapSpec,
+    "agents": AgentsSpec,
+    "planner": PlannerSpec,
+    "run": RunSpec,
+    "execution": ExecutionSpec,
+    "robot": RobotSpec,
+    "disturbance": DisturbanceSpec,
+    "output": OutputSpec,
+    "train": TrainSpec,
+}
+# The number keys that fill a spec's ``overrides``.
+OVERRIDES = {"robot": ROBOT_NUMBERS, "disturbance": DISTURBANCE_NUMBERS}
 
 
-def _guidance_value(value: Any, base_dir: Path) -> str | Path:
-    value = _string(value, "planner", "guidance")
-    if value in GUIDANCE_NAMED:
-        return value
-    if not value:
-        raise ScenarioError(
-            f'must be {GUIDANCE_CHOICES}, got ""', table="planner", key="guidance"
-        )
-    return base_dir / value
+def _table_keys(table: str) -> tuple[str, ...]:
+    keys: list[str] = []
+    for f in fields(SPECS[table]):
+        keys.extend(OVERRIDES[table] if f.name == "overrides" else [f.name])
+    return tuple(keys)
+
+
+# Keys per table, in documentation order (also the order of "valid: ..." hints): the
+# fields of each spec.
+TABLES: dict[str, tuple[str, ...]] = {
+    "map": _table_keys("map"),
+    "agents": _table_keys("agents"),
+    "model": ("name",),
+    **{table: _table_keys(table) for table in SPECS if table not in ("map", "agents")},
+}
+# Command-line flag -> the [table] key it overrides (an error at that key names the flag).
+FLAG_KEYS: dict[str, tuple[str, str]] = {
+    "map": ("map", "file/generator"),
+    "agents": ("agents", "count"),
+    "model": ("model", "name"),
+    "planner": ("planner", "name"),
+    "guidance": ("planner", "guidance"),
+    "checkpoint": ("planner", "checkpoint"),
+    "steps": ("run", "steps"),
+    "seeds": ("run", "seeds"),
+    "jobs": ("run", "jobs"),
+    **{key: ("output", key) for key in TABLES["output"]},
+}
+
+
+def _field(spec: type, name: str) -> dataclasses.Field:
+    return next(f for f in fields(spec) if f.name == name)
+
+
+def _to_table(spec: Any) -> dict[str, Any]:
+    """A spec as its TOML table: paths as strings, tuples as lists, None left out."""
+    out: dict[str, Any] = {}
+    for f in fields(spec):
+        value = getattr(spec, f.name)
+        if f.name == "overrides":
+            out.update(value)
+        elif value is not None:
+            out[f.name] = (
+                str(value)
+                if isinstance(value, Path)
+                else (list(value) if isinstance(value, tuple) else value)
+            )
+    return out
+
+
+def _blame(err: ScenarioError, flags: Mapping[str, Any]) -> str | None:
+    """The flag behind an error at ``[table] key``, or None when the scenario file is."""
+    place = (err.table, err.key)
+    flag = next((f for f, key in FLAG_KEYS.items() if key == place), None)
+    if err.table == "map":
+        flag = "map"
+    if place == ("planner", "name") and flag not in flags:
+        flag = "model"  # a planner/model clash that --model caused
+    if err.table == "planner" and flag not in flags:
+        flag = "planner"  # e.g. a learned planner without its checkpoint
+    return flag if flag in flags else None
 
 
 def _map_from_flag(value: Any) -> MapSpec:
-    # The same rule as sjrl.grid.load_map: an existing file or a name ending in .map is
-    # a file, anything else a generator spec.
+    # The same rule as sjrl.grid.map_path: an existing file, a shipped map's name or a
+    # name ending in .map is a file, anything else a generator spec.
     value = _string(value, "map", "file/generator")
+    shipped = shipped_maps().get(value.strip())
+    if shipped is not None and not Path(value).is_file():
+        return MapSpec(file=shipped)
     if value.strip().lower().endswith(".map") or Path(value).is_file():
         return MapSpec(file=Path(value))
     if value.partition(":")[0].strip() not in GENERATOR_NAMES:
         raise ScenarioError(
-            f"{_show(value)} is neither an existing file nor a generator spec "
-            f"(generators: {', '.join(GENERATOR_NAMES)})",
+            f"{_show(value)} is neither an existing file nor a generator spec nor a shipped "
+            f"map (generators: {', '.join(GENERATOR_NAMES)}; maps: "
+            f"{', '.join(shipped_maps())})",
             table="map",
             key="file/generator",
         )
@@ -784,14 +714,6 @@ def parse_scenario(data: Mapping[str, Any], path: Path | None, base_dir: Path) -
 
 def _parse(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenario:
     tables = _tables(data)
-
-    def get(table: str, key: str, default: Any) -> Any:
-        return tables[table].get(key, default)
-
-    def optional_path(table: str, key: str) -> Path | None:
-        value = _string(get(table, key, ""), table, key)
-        return base_dir / value if value else None
-
     m = tables["map"]
     if ("file" in m) == ("generator" in m):
         found = "both" if "file" in m else "neither"
@@ -800,87 +722,34 @@ def _parse(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenar
             table="map",
             key="file/generator",
         )
-    if "file" in m:
-        file = _string(m["file"], "map", "file")
-        if not file:
-            raise ScenarioError("must not be empty", table="map", key="file")
-        map_spec = MapSpec(file=base_dir / file)
-    else:
-        map_spec = MapSpec(generator=_generator(m["generator"]))
-
-    if "count" not in tables["agents"]:
-        raise ScenarioError("required key is missing", table="agents", key="count")
-    tasks: str | Path = _string(get("agents", "tasks", TASKS_UNIFORM), "agents", "tasks")
-    if tasks != TASKS_UNIFORM:
-        if not tasks:
-            raise ScenarioError(
-                'must be "uniform" or a path to a task file, got ""', table="agents", key="tasks"
-            )
-        tasks = base_dir / tasks
-    agents = AgentsSpec(count=get("agents", "count", None), tasks=tasks)
-
-    model = _choice(get("model", "name", DEFAULT_MODEL), MODELS, "model", "name")
-    planner = PlannerSpec(
-        name=_string(get("planner", "name", _default_planner(model)), "planner", "name"),
-        guidance=_guidance_value(get("planner", "guidance", "uniform"), base_dir),
-        checkpoint=optional_path("planner", "checkpoint"),
-        checkpoint_graph=get("planner", "checkpoint_graph", True),
-    )
-    run = RunSpec(
-        steps=get("run", "steps", DEFAULT_STEPS),
-        seeds=_seeds(get("run", "seeds", [0])),
-        jobs=get("run", "jobs", 1),
-    )
-    execution = ExecutionSpec(
-        mode=_string(get("execution", "mode", "grid"), "execution", "mode"),
-        dispatch=_string(get("execution", "dispatch", "adg"), "execution", "dispatch"),
-        lead=get("execution", "lead", DEFAULT_LEAD),
-    )
-    robot_numbers = {k: v for k, v in tables["robot"].items() if k in ROBOT_NUMBERS}
-    robot = RobotSpec(
-        preset=_string(get("robot", "preset", "default"), "robot", "preset"),
-        fidelity=_string(get("robot", "fidelity", "planar"), "robot", "fidelity"),
-        merge_forward=get("robot", "merge_forward", None),
-        overrides=tuple(_numbers(robot_numbers, "robot").items()),
-    )
-    disturbance_numbers = {
-        k: v for k, v in tables["disturbance"].items() if k in DISTURBANCE_NUMBERS
+    model = _choice(tables["model"].get("name", DEFAULT_MODEL), MODELS, "model", "name")
+    defaults = {"planner": {"name": default_planner(model)}}
+    specs = {
+        table: _from_table(table, tables[table], base_dir, defaults.get(table, {}))
+        for table in TABLES
+        if table != "model"
     }
-    disturbance = DisturbanceSpec(
-        level=_string(get("disturbance", "level", "none"), "disturbance", "level"),
-        overrides=tuple(_numbers(disturbance_numbers, "disturbance").items()),
-    )
-    output = OutputSpec(**{k: optional_path("output", k) for k in TABLES["output"]})
-    t = tables["train"]
-    train = TrainSpec(
-        method=_string(t.get("method", "sarl"), "train", "method"),
-        iterations=t.get("iterations", 20),
-        rollout_steps=t.get("rollout_steps", 128),
-        rollouts=t.get("rollouts", 1),
-        lr=t.get("lr", 5e-5),
-        seed=t.get("seed", 0),
-        popsize=t.get("popsize", 8),
-        scoring_seeds=t.get("scoring_seeds", 2),
-        warmup=t.get("warmup"),
-        shield=_string(t.get("shield", "causal_pibt"), "train", "shield"),
-        reward=_string(t.get("reward", "shared"), "train", "reward"),
-        workers=t.get("workers", 1),
-        out=optional_path("train", "out"),
-    )
-    return Scenario(
-        map=map_spec,
-        agents=agents,
-        model=model,
-        planner=planner,
-        run=run,
-        execution=execution,
-        robot=robot,
-        disturbance=disturbance,
-        train=train,
-        output=output,
-        path=path,
-        name=path.stem if path is not None else "inline",
-    )
+    name = path.stem if path is not None else "inline"
+    return Scenario(model=model, path=path, name=name, **specs)
+
+
+def _from_table(
+    table: str, values: Mapping[str, Any], base_dir: Path, defaults: Mapping[str, Any]
+) -> Any:
+    """The spec of ``[table]``: each key through its field's reader (if any), the number
+    keys into ``overrides``, the rest the fields' defaults."""
+    kwargs = dict(defaults)
+    for f in fields(SPECS[table]):
+        if f.name == "overrides":
+            numbers = {k: v for k, v in values.items() if k in OVERRIDES[table]}
+            kwargs["overrides"] = tuple(_numbers(numbers, table).items())
+        elif f.name in values:
+            read = f.metadata.get("read")
+            value = values[f.name]
+            kwargs[f.name] = read(value, base_dir, table, f.name) if read else value
+        elif f.default is MISSING and f.default_factory is MISSING:
+            raise ScenarioError("required key is missing", table=table, key=f.name)
+    return SPECS[table](**kwargs)
 
 
 def _tables(data: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
@@ -889,8 +758,6 @@ def _tables(data: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
         raise ScenarioError(f"a scenario must be a table of tables, got {_show(data)}")
     tables: dict[str, Mapping[str, Any]] = {name: {} for name in TABLES}
     for name, table in data.items():
-        if name in RESERVED_TABLES:
-            raise ScenarioError(f"[{name}] is not supported yet", table=name, where="")
         if name not in TABLES:
             kind = "table" if isinstance(table, Mapping) else "top-level key"
             raise ScenarioError(

@@ -11,7 +11,8 @@ from typing import Protocol
 
 import numpy as np
 
-from sjrl.grid import Map, MapError
+from sjrl.errors import MapError
+from sjrl.grid import Map
 
 
 class GoalStream(Protocol):

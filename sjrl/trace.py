@@ -1,4 +1,4 @@
-"""Trace export and import: the ``lmapf-trace/1`` JSON documents of DESIGN.md section 6.
+"""Trace export and import: the ``lmapf-trace/1`` JSON documents of docs/architecture.md section 6.
 
 :meth:`sjrl.world.World.to_trace` builds the document; this module writes it to disk and
 reads it back. A name ending in ``.gz`` is gzipped. Writing is deterministic (compact JSON,

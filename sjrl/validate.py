@@ -12,12 +12,9 @@ from typing import Any
 
 import numpy as np
 
-from sjrl.grid import Map, MapError
+from sjrl.errors import IllegalMove, MapError
+from sjrl.grid import Map
 from sjrl.kinematics import Model, get_model, infer_actions
-
-
-class IllegalMove(ValueError):
-    """A joint move that breaks a rule of the model."""
 
 
 def _cell(map_: Map, v: int) -> str:

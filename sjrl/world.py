@@ -145,7 +145,7 @@ class World:
         return float(self.wait_count.sum()) / (self.t * self.num_agents) if self.t else 0.0
 
     def to_trace(self) -> dict:
-        """The whole discrete history as an lmapf-trace/1 document (DESIGN.md section 6)."""
+        """The whole discrete history as an lmapf-trace/1 document (architecture.md section 6)."""
         pos, ori = self.history
         rc = self.map.cells[pos]  # [T+1, N, 2]
         states = np.concatenate([rc, ori[..., None]], axis=2).tolist()

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-import argparse
+import contextlib
+import io
 import json
 
 import numpy as np
@@ -11,26 +12,47 @@ import pytest
 from sjrl import bench, cli, grid, guidance
 
 
-def test_learning_suite_reports_inference_and_rollout_speed(tmp_path, capsys):
-    out = tmp_path / "b.json"
-    code = cli.main(
-        ["bench", "--suite", "learning", "--agents", "16", "--policy-steps", "2", "--cpu", "-1",
-         "--json", str(out)]
-    )  # fmt: skip
+@pytest.fixture(scope="module")
+def learning_run(tmp_path_factory):
+    """One tiny run of the learning suite through the CLI: exit code, JSON, stdout."""
+    out = tmp_path_factory.mktemp("bench") / "b.json"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        code = cli.main(
+            ["bench", "--suite", "learning", "--agents", "8", "--policy-steps", "2", "--cpu",
+             "-1", "--json", str(out)]
+        )  # fmt: skip
+    return code, json.loads(out.read_text()), printed.getvalue()
+
+
+def test_learning_suite_reports_inference_and_rollout_speed(learning_run):
+    code, document, printed = learning_run
     assert code == 0
-    inference, training = json.loads(out.read_text())["learning"]
-    assert inference["agents"] == 16 and inference["inference_ms"] > 0
+    inference, training = document["learning"]
+    assert inference["agents"] == 8 and inference["inference_ms"] > 0
     parts = inference["obs_ms"] + inference["network_ms"]
     assert inference["inference_ms"] == pytest.approx(parts)
     assert training["agent_steps_per_s"] > 0 and training["update_s"] > 0
-    printed = capsys.readouterr().out
     assert "== learning ==" in printed and "agent-steps/s" in printed
 
 
-def test_learning_is_a_suite():
-    parser = argparse.ArgumentParser()
-    bench.add_arguments(parser)
-    assert parser.parse_args(["--suite", "learning"]).suite == ["learning"]
+def test_learning_is_a_suite(learning_run):
+    code, document, printed = learning_run
+    assert code == 0
+    # --suite learning runs that suite alone (not the default speed and large).
+    assert [s for s in bench.SUITES if s in document] == ["learning"]
+    assert printed.count("== ") == 1
+    cases = {row["case"]: row for row in document["learning"]}
+    assert sorted(cases) == [
+        "agent policy inference (obs + AgentNet)",
+        "sjrl train rollout + PPO update",
+    ]
+    inference = cases["agent policy inference (obs + AgentNet)"]
+    assert inference["agents"] == 8
+    assert all(inference[k] > 0 for k in ("obs_ms", "network_ms", "inference_ms"))
+    training = cases["sjrl train rollout + PPO update"]
+    assert training["map"] == grid.generate(bench.TRAIN_MAP).name and training["agents"] == 32
+    assert training["agent_steps_per_s"] > 0 and training["update_s"] > 0
 
 
 def test_headroom_suite_reports_a_paired_gain(tmp_path, capsys):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -17,11 +19,10 @@ from sjrl.grid import (
     generate,
     load_map,
     random,
+    shipped_maps,
     sortation,
     warehouse,
 )
-
-SHARED_MAPS = Path(__file__).resolve().parents[2] / "shared" / "maps"
 
 
 def write_map(tmp_path: Path, text: str, name: str = "m.map") -> Path:
@@ -359,37 +360,43 @@ def test_load_map_prefers_existing_file_without_suffix(tmp_path: Path) -> None:
 # Benchmark maps ----------------------------------------------------------------------
 
 
-def shared_map(name: str) -> Path:
-    if not SHARED_MAPS.is_dir():
-        pytest.skip(f"benchmark maps not present at {SHARED_MAPS}")
-    path = SHARED_MAPS / f"{name}.map"
-    if not path.is_file():
-        pytest.skip(f"{path} not present")
-    return path
+def sources_table() -> dict[str, tuple[int, int, int]]:
+    """``{name: (height, width, free cells)}`` from the table in sjrl/maps/SOURCES.md."""
+    text = (resources.files("sjrl.maps") / "SOURCES.md").read_text()
+    rows = re.findall(r"^\| (\S+)\.map \| (\d+)x(\d+) \| (\d+) \|", text, re.MULTILINE)
+    return {name: (int(h), int(w), int(free)) for name, h, w, free in rows}
 
 
-@pytest.mark.parametrize(
-    ("name", "free"),
-    [
-        ("warehouse_small", 1277),
-        ("sortation_small", 1564),
-        ("warehouse_large", 38586),
-        ("random-32-32-20", 819),
-        ("empty-32-32", 1024),
-    ],
-)
-def test_benchmark_free_counts(name: str, free: int) -> None:
-    m = Map.from_file(shared_map(name))
+SOURCES = sources_table()
+
+
+def test_sources_table_lists_every_shipped_map() -> None:
+    assert len(SOURCES) == 10  # the table parsed, one row per file
+    assert sorted(shipped_maps()) == sorted(SOURCES)
+    for name, path in shipped_maps().items():
+        assert path.is_file() and path.name == f"{name}.map"
+
+
+@pytest.mark.parametrize("name", sorted(SOURCES))
+def test_shipped_map_loads_by_name_with_its_table_figures(name: str) -> None:
+    height, width, free = SOURCES[name]
+    m = load_map(name)
     assert m.name == name
+    assert (m.height, m.width) == (height, width)
     assert m.num_vertices == free
     assert connected(m)
+    by_path = Map.from_file(shipped_maps()[name])
+    assert m.digest() == by_path.digest() and m.name == by_path.name
+    assert np.array_equal(m.blocked, by_path.blocked)
+    assert np.array_equal(m.endpoints, by_path.endpoints)
+    assert np.array_equal(m.stations, by_path.stations)
 
 
 def test_generators_reproduce_benchmark_maps() -> None:
-    wh = Map.from_file(shared_map("warehouse_small"))
+    wh = load_map("warehouse_small")
     gen = warehouse()
     assert gen.render() == wh.render()
-    so = Map.from_file(shared_map("sortation_small"))
+    so = load_map("sortation_small")
     gen = sortation()
     assert np.array_equal(gen.blocked, so.blocked)
     assert np.array_equal(gen.endpoints, so.endpoints)

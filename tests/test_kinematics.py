@@ -43,7 +43,7 @@ def step(model_name: str, m: Map, cell, o: int, action: int) -> tuple[tuple[int,
 
 
 def test_model_table_matches_design():
-    # DESIGN.md section 3: which models rotate and which collisions each forbids.
+    # docs/architecture.md section 3: which models rotate and which collisions each forbids.
     assert {
         name: (m.rotates, m.forbid_following, m.forbid_swaps) for name, m in MODELS.items()
     } == {

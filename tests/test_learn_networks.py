@@ -254,8 +254,24 @@ def test_guidance_costs_squash_any_output():
 
 
 def test_config_rebuilds_the_same_architecture():
-    for cls in (AgentNet, CriticNet):
-        net = cls(widths=(16, 32, 32), comm_rounds=2)
-        again = cls(**net.config)
-        assert again.load_state_dict(net.state_dict()) is not None
-        assert count_parameters(again) == count_parameters(net)
+    obs, cand, index, valid, mask = random_batch(n=5, k=2, seed=4)
+    masks = {AgentNet: (mask,), ActionNet: (mask[:, :4],), CriticNet: ()}
+    for seed, (cls, extra) in enumerate(masks.items()):
+        torch.manual_seed(seed)
+        net = cls(widths=(16, 32, 32), comm_rounds=2).eval()
+        torch.manual_seed(seed + 100)  # other initial weights: only the load can match them
+        again = cls(**net.config).eval()
+        assert again.config == net.config
+        with torch.no_grad():
+            before = again(obs, cand, index, valid, *extra)
+            expected = net(obs, cand, index, valid, *extra)
+        finite = torch.isfinite(expected)
+        assert not torch.allclose(before[finite], expected[finite]), cls.__name__
+        result = again.load_state_dict(net.state_dict(), strict=True)
+        assert not result.missing_keys and not result.unexpected_keys
+        with torch.no_grad():
+            assert torch.equal(again(obs, cand, index, valid, *extra), expected), cls.__name__
+        # Another architecture does not take these weights.
+        for other in (dict(net.config, comm_rounds=1), dict(net.config, widths=[16, 32, 64])):
+            with pytest.raises(RuntimeError, match="Missing key|Unexpected key|size mismatch"):
+                cls(**other).load_state_dict(net.state_dict(), strict=True)

@@ -14,9 +14,11 @@ from sjrl.grid import Map, generate
 from sjrl.guidance import HeuristicTable, uniform
 from sjrl.guidance import expert as guidance_expert
 from sjrl.learn import checkpoint as ckpt
-from sjrl.learn.policy import AgentPolicy, LearnedCausalPIBT
-from sjrl.learn.train import load_trained, train
+from sjrl.learn.policy import AgentPolicy, load_trained
+from sjrl.learn.train import train
+from sjrl.planners import make_planner
 from sjrl.scenario import load_scenario
+from sjrl.validate import joint_move_violations, trace_violations
 from sjrl.world import World
 
 SCENARIO = """
@@ -91,24 +93,86 @@ def test_checkpoint_mismatch_is_a_clear_error(sarl):
     assert guidance is None and isinstance(policy, AgentPolicy)
 
 
+def _stay_checkpoint(sarl, folder: Path) -> Path:
+    """The sarl checkpoint with its actor rewired to propose "stay" (choice 4) for every agent,
+    by a margin no heuristic prior can undo."""
+    import torch
+
+    trained = ckpt.load(sarl["out"])
+    _, policy = load_trained(sarl["out"], generate("warehouse:rows=1,cols=2"), "r2")
+    last = policy.actor.head[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([0.0, 0.0, 0.0, 0.0, 1e4]))
+    stem = folder / "stay"
+    ckpt.save(stem, ckpt.Checkpoint(trained.meta, agent_state=policy.actor.state_dict()))
+    return stem
+
+
 def test_learned_planner_runs_from_the_cli(sarl, capsys, tmp_path):
-    scen = tmp_path / "e.toml"
-    scen.write_text(
-        SCENARIO.format(method="sarl") + f'[planner]\nname = "sarl"\ncheckpoint = "{sarl["out"]}"\n'
-    )
-    out = tmp_path / "e.json"
-    assert cli.main(["run", str(scen), "--quiet", "--json", str(out)]) == 0
-    summary = json.loads(out.read_text())
-    assert summary["planner"] == "sarl" and summary["throughput"]["mean"] >= 0
+    def run(name: str, checkpoint: Path | None, out: str) -> dict:
+        scen = tmp_path / f"{out}.toml"
+        table = f'[planner]\nname = "{name}"\n'
+        if checkpoint is not None:
+            table += f'checkpoint = "{checkpoint}"\n'
+        scen.write_text(SCENARIO.format(method="sarl") + table)
+        path = tmp_path / f"{out}.json"
+        assert cli.main(["run", str(scen), "--quiet", "--json", str(path)]) == 0, (
+            capsys.readouterr().err
+        )
+        return json.loads(path.read_text())
+
+    def figures(summary: dict) -> dict:
+        return {k: summary[k]["per_seed"] for k in ("throughput", "finished", "mpd")}
+
+    trained = run("sarl", sarl["out"], "trained")
+    assert trained["planner"] == "sarl" and trained["seeds"] == [0, 1]
+    assert figures(run("sarl", sarl["out"], "again")) == figures(trained)  # deterministic
+    # The checkpoint's policy drives the run: one that proposes "stay" everywhere keeps every
+    # agent in place (no goal, all waiting), where the policy-free causal_pibt finishes goals
+    # on the same seeds.
+    stay = run("sarl", _stay_checkpoint(sarl, tmp_path), "stay")
+    plain = run("causal_pibt", None, "plain")
+    assert stay["finished"]["per_seed"] == [0, 0]
+    assert stay["wait_fraction"]["per_seed"] == [1.0, 1.0]
+    assert all(n > 0 for n in plain["finished"]["per_seed"])
+    assert all(n > 0 for n in trained["finished"]["per_seed"])
+    assert plain["wait_fraction"]["mean"] < 1.0
+
+
+class RecordingPolicy(AgentPolicy):
+    """An untrained agent policy that remembers what it proposed, and to whom."""
+
+    def __init__(self, map_: Map):
+        super().__init__(map_)
+        self.calls: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def greedy(self, world, planner):
+        proposals = super().greedy(world, planner)
+        self.calls.append((world.pos.copy(), planner.free(world).copy(), proposals.copy()))
+        return proposals
 
 
 def test_untrained_policy_inside_causal_pibt_stays_legal():
     m = Map.from_text("......\n.@@.@.\n......\n.@..@.\n......")
     world = World(m, "r2", 8, seed=3)
     w = uniform(m)
-    planner = LearnedCausalPIBT(world, HeuristicTable(m, w, rotations=True), w, 3, AgentPolicy(m))
-    for _ in range(20):
-        world.step(planner.plan(world))  # raises IllegalMove on an illegal joint move
+    policy = RecordingPolicy(m)
+    planner = make_planner("sarl", world, HeuristicTable(m, w, rotations=True), w, 3, policy)
+    taken = 0
+    for t in range(20):
+        actions = planner.plan(world)
+        v0, o0 = world.pos.copy(), world.ori.copy()
+        v1, o1 = world.next_states(actions)
+        assert joint_move_violations(world.model, m, v0, o0, v1, o1, t) == []
+        world.step(actions)
+        assert len(policy.calls) == t + 1  # the planner asked the policy every timestep
+        pos, free, proposals = policy.calls[-1]
+        # A FREE agent that was proposed another vertex and stands on it now took it.
+        taken += int(np.sum(free & (proposals != pos) & (world.pos == proposals)))
+    assert trace_violations(world.to_trace()) == []
+    assert world.finished > 0
+    assert taken > 0
 
 
 def test_cmaes_checkpoint_carries_a_guidance_graph(tmp_path):
@@ -260,7 +324,7 @@ def test_resume_refuses_another_methods_state(sarl, tmp_path):
 
 
 def test_untrained_action_policy_proposes_the_heuristic_action():
-    from sjrl.learn.policy import ActionPolicy, LearnedNACS
+    from sjrl.learn.policy import ActionPolicy
     from sjrl.planners.shields import action_keys
 
     m = Map.from_text("......\n.@@.@.\n......\n.@..@.\n......")
@@ -268,7 +332,7 @@ def test_untrained_action_policy_proposes_the_heuristic_action():
     w = uniform(m)
     heuristic = HeuristicTable(m, w, rotations=True)
     policy = ActionPolicy(m)
-    planner = LearnedNACS(world, heuristic, w, 3, policy)
+    planner = make_planner("nacs", world, heuristic, w, 3, policy)
     for _ in range(10):
         keys = np.sort(action_keys(world, heuristic, w), axis=1)
         clear = keys[:, 1] - keys[:, 0] > 1.0  # a unique best action, by a whole edge

@@ -21,9 +21,9 @@ from conftest import hand_world, planner_for
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from physics.adg import ADG, MOVE, ROTATE, ADGDeadlock
 from sjrl import grid
 from sjrl.kinematics import CCR, CR, FW, MOVE_E, MOVE_N, MOVE_S, MOVE_W, WAIT, W
+from sjrl.physics.adg import ADG, MOVE, ROTATE, ADGDeadlock
 from sjrl.world import World
 
 

@@ -7,7 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from physics.disturbances import LEVELS, DisturbanceParams, Disturbances, level
+from sjrl.physics.disturbances import Disturbances
+from sjrl.physics.params import LEVELS, DisturbanceParams, level
 
 
 def make(name_or_params, n=200, seed=0) -> Disturbances:

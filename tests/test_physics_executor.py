@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from physics.executor import CLEARANCE_THRESHOLD, Executor, settings
+from sjrl.physics.executor import CLEARANCE_THRESHOLD, Executor
+from sjrl.physics.params import DisturbanceParams, RobotParams
 from sjrl.planners import make_planner
 from sjrl.runner import prepare, run_scenario, run_seed
 from sjrl.scenario import Scenario, parse_scenario
@@ -85,7 +86,7 @@ def wrapped(a: np.ndarray) -> np.ndarray:
 
 
 def grid_poses(states: np.ndarray, cell: float) -> np.ndarray:
-    """[N, 3] physical poses of trace states [N, 3] (row, col, o): DESIGN.md section 2."""
+    """[N, 3] physical poses of trace states [N, 3] (row, col, o): architecture.md section 2."""
     states = np.asarray(states, dtype=float)
     return np.stack([states[:, 1] * cell, -states[:, 0] * cell, -states[:, 2] * math.pi / 2], 1)
 
@@ -180,7 +181,8 @@ def run_instrumented(s: Scenario, seed: int = 0) -> tuple[dict, list[int], World
     executor = Executor(
         world,
         plan_step,
-        *settings(s),
+        s.robot.params(),
+        s.disturbance.params(),
         dispatch=s.execution.dispatch,
         lead=s.execution.lead,
         steps=s.run.steps,
@@ -239,7 +241,7 @@ def logged(tmp_path_factory) -> dict[str, Any]:
         )
         result = run_seed(s, 0, keep_trace=True)
     return {"result": result, "poses": out / "poses" / "p.npz", "record": out / "run.rrd",
-            "params": settings(s)[0]}  # fmt: skip
+            "params": s.robot.params()}  # fmt: skip
 
 
 def test_pose_log_arrays(logged):
@@ -364,9 +366,6 @@ def test_a_rotation_cycle_that_must_turn_first_drives_off_together():
     def plan_step():
         return world.step(np.array([clockwise[tuple(m.cells[v])] for v in world.pos]))
 
-    params, disturbance = settings(parse_scenario(
-        {"map": {"generator": "empty:4x4"}, "agents": {"count": 4}}, None, Path(".")
-    ))  # fmt: skip
-    result = Executor(world, plan_step, params, disturbance, steps=4).run()
+    result = Executor(world, plan_step, RobotParams(), DisturbanceParams(), steps=4).run()
     assert not result["incomplete"]
     assert result["contacts"] == 0 and result["min_clearance_m"] > 0

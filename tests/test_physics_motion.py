@@ -10,7 +10,8 @@ import pytest
 pytest.importorskip("mujoco")
 pytest.importorskip("ruckig")
 
-from physics.motion import (  # noqa: E402
+from sjrl.grid import Map  # noqa: E402
+from sjrl.physics.motion import (  # noqa: E402
     FORWARD,
     IDLE,
     ROTATE,
@@ -23,8 +24,8 @@ from physics.motion import (  # noqa: E402
     reached,
     rotate_profile,
 )
-from physics.robot import Fleet, RobotParams, grid_pose, wrap_angle  # noqa: E402
-from sjrl.grid import Map  # noqa: E402
+from sjrl.physics.params import RobotParams  # noqa: E402
+from sjrl.physics.robot import Fleet, grid_pose, wrap_angle  # noqa: E402
 
 EPS = 1e-6
 ROOM = """

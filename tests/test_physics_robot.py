@@ -10,15 +10,15 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from physics.robot import (  # noqa: E402
+from sjrl.grid import Map  # noqa: E402
+from sjrl.physics.params import RobotParams  # noqa: E402
+from sjrl.physics.robot import (  # noqa: E402
     MODEL_PATH,
     Fleet,
-    RobotParams,
     grid_pose,
     merge_blocked,
     wrap_angle,
 )
-from sjrl.grid import Map  # noqa: E402
 
 ROOM = """
 @@@@@@

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from physics.safety import SafetyMonitor
+from sjrl.physics.safety import SafetyMonitor
 
 # Dyadic numbers keep every clearance exact in floating point.
 R = 0.25

@@ -17,7 +17,7 @@ from sjrl.kinematics import CCR, CR, FW, MOVE_E, MOVE_N, MOVE_S, WAIT, W
 from sjrl.validate import IllegalMove, trace_violations
 from sjrl.world import World
 
-#: (planner, model) pairs each planner is meant for (DESIGN.md section 5)
+#: (planner, model) pairs each planner is meant for (docs/architecture.md section 5)
 COMBOS = [
     ("causal_pibt", "r2"),
     ("causal_pibt", "robust"),

@@ -8,10 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sjrl.registry import CHECKPOINT_PLANNERS, MODELS, PLANNERS
 from sjrl.scenario import (
-    CHECKPOINT_PLANNERS,
-    MODELS,
-    PLANNERS,
     AgentsSpec,
     ExecutionSpec,
     MapSpec,

@@ -1,4 +1,5 @@
-"""Learning (DESIGN.md section 8): observations, agent and environment networks, training.
+"""Learning (docs/architecture.md section 8): observations, agent and environment networks,
+training.
 
 - :mod:`sjrl.learn.obs` builds the per-agent 7x11x11 local views, the candidate
   heuristic features of the skip connections, candidate / action masks and the

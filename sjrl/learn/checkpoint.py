@@ -16,13 +16,10 @@ from typing import Any
 import numpy as np
 
 import sjrl
+from sjrl.errors import CheckpointError
 from sjrl.grid import Map
 
 FORMAT = "sjrl-checkpoint/1"
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that is missing, damaged, or made for another setting."""
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """The GGO baseline: guidance graph optimisation by CMA-ES over the edge costs.
 
 The search space is every real edge and wait of a guidance graph (the finite entries of
-``w[V, 5]``, DESIGN.md section 4), each a cost in ``bounds`` (default [1, 10], the range
+``w[V, 5]``, docs/architecture.md section 4), each a cost in ``bounds`` (default [1, 10], the range
 of the learned environment policy). CMA-ES (the ``cma`` package) minimises, so the
 optimiser hands it the negated throughput. ``cma``'s ``BoundTransform`` keeps every
 sampled solution inside the bounds, and the best graph ever evaluated (the start graph
@@ -19,11 +19,10 @@ import cma
 import numpy as np
 
 from sjrl import guidance
+from sjrl.episode import Episode
 from sjrl.grid import Map
 from sjrl.guidance import HeuristicTable
 from sjrl.kinematics import Model, get_model
-from sjrl.planners import make_planner
-from sjrl.world import World
 
 DEFAULT_BOUNDS = (1.0, 10.0)
 
@@ -77,6 +76,47 @@ def optimise_guidance(
     after every generation with a picklable state; passing it back as ``state`` continues
     the run exactly where it stopped (up to ``iterations`` generations in all).
     """
+    lo, hi, sigma0 = _checked_arguments(bounds, iterations, popsize, sigma0)
+    variables = guidance_variables(map_)
+    start = _start_graph(map_, x0, variables, lo, hi)
+    n = int(variables.sum())
+    diagonal = n > DIAGONAL_ABOVE if diagonal is None else bool(diagonal)
+    options = _cma_options(lo, hi, seed, diagonal, iterations, popsize)
+
+    t0 = time.perf_counter()
+    es, best, best_w, evaluations, history = _start_or_resume(
+        state, evaluate, start, variables, sigma0, options
+    )
+
+    def record(iteration: int, scores: np.ndarray) -> None:
+        entry = _history_entry(iteration, best, scores, es, evaluations, t0)
+        history.append(entry)
+        if progress is not None:
+            progress(entry)
+
+    if state is None:
+        record(0, np.array([best]))
+    for iteration in range(len(history), iterations + 1):
+        xs = es.ask()
+        graphs = [_to_graph(np.asarray(x), variables, lo, hi) for x in xs]
+        scores = _score_generation(evaluate, map_fn, graphs, iteration)
+        evaluations += len(graphs)
+        es.tell(xs, (-scores).tolist())  # cma minimises
+        k = int(np.argmax(scores))
+        if scores[k] > best:
+            best, best_w = float(scores[k]), graphs[k]
+        record(iteration, scores)
+        if save is not None:
+            save({"es": es, "best": best, "best_w": best_w, "evaluations": evaluations,
+                  "history": history})  # fmt: skip
+    return best_w.copy(), history
+
+
+def _checked_arguments(
+    bounds: tuple[float, float], iterations: int, popsize: int | None, sigma0: float | None
+) -> tuple[float, float, float]:
+    """``(low, high, sigma0)`` of :func:`optimise_guidance`, sigma0 defaulted; ValueError for
+    bad bounds, iterations, popsize or sigma0."""
     lo, hi = (float(b) for b in bounds)
     if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo < hi):
         raise ValueError(f"bounds must be finite with 0 < low < high, got {bounds}")
@@ -87,18 +127,13 @@ def optimise_guidance(
     sigma0 = 0.25 * (hi - lo) if sigma0 is None else float(sigma0)
     if not (np.isfinite(sigma0) and sigma0 > 0):
         raise ValueError(f"sigma0 must be a positive number, got {sigma0}")
+    return lo, hi, sigma0
 
-    variables = guidance_variables(map_)
-    start = _start_graph(map_, x0, variables, lo, hi)
-    n = int(variables.sum())
-    diagonal = n > DIAGONAL_ABOVE if diagonal is None else bool(diagonal)
 
-    def to_graph(x: np.ndarray) -> np.ndarray:
-        w = np.full(variables.shape, np.inf)
-        # BoundTransform already keeps x inside; clipping guards against round-off.
-        w[variables] = np.clip(x, lo, hi)
-        return w
-
+def _cma_options(
+    lo: float, hi: float, seed: int, diagonal: bool, iterations: int, popsize: int | None
+) -> dict[str, Any]:
+    """cma's options for a run of exactly ``iterations`` generations inside ``[lo, hi]``."""
     options: dict[str, Any] = {
         "bounds": [lo, hi],
         "BoundaryHandler": "BoundTransform",
@@ -119,48 +154,63 @@ def optimise_guidance(
     }
     if popsize is not None:
         options["popsize"] = popsize
-    t0 = time.perf_counter()
+    return options
+
+
+def _start_or_resume(
+    state: dict[str, Any] | None,
+    evaluate: Callable[[np.ndarray], float],
+    start: np.ndarray,
+    variables: np.ndarray,
+    sigma0: float,
+    options: dict[str, Any],
+) -> tuple[cma.CMAEvolutionStrategy, float, np.ndarray, int, list[dict[str, Any]]]:
+    """``(es, best, best_w, evaluations, history)``: a new search around the scored start
+    graph, or the one saved in ``state`` (its history copied: the run leaves ``state`` as is)."""
     if state is None:
         es = cma.CMAEvolutionStrategy(start[variables], sigma0, options)
-        best, best_w, evaluations = _score(evaluate, start, 0), start, 1
-        history: list[dict[str, Any]] = []
-    else:
-        es, best, best_w = state["es"], state["best"], state["best_w"]
-        evaluations, history = state["evaluations"], list(state["history"])
+        return es, _score(evaluate, start, 0), start, 1, []
+    return state["es"], state["best"], state["best_w"], state["evaluations"], list(state["history"])
 
-    def record(iteration: int, scores: np.ndarray) -> None:
-        entry = {
-            "iteration": iteration,
-            "best": best,
-            "mean": float(scores.mean()),
-            "max": float(scores.max()),
-            "min": float(scores.min()),
-            "sigma": float(es.sigma),
-            "evaluations": evaluations,
-            "seconds": time.perf_counter() - t0,
-        }
-        history.append(entry)
-        if progress is not None:
-            progress(entry)
 
-    if state is None:
-        record(0, np.array([best]))
-    for iteration in range(len(history), iterations + 1):
-        xs = es.ask()
-        graphs = [to_graph(np.asarray(x)) for x in xs]
-        scores = np.array(
-            [_checked(v, iteration) for v in map_fn(evaluate, [w.copy() for w in graphs])]
-        )
-        evaluations += len(graphs)
-        es.tell(xs, (-scores).tolist())  # cma minimises
-        k = int(np.argmax(scores))
-        if scores[k] > best:
-            best, best_w = float(scores[k]), graphs[k]
-        record(iteration, scores)
-        if save is not None:
-            save({"es": es, "best": best, "best_w": best_w, "evaluations": evaluations,
-                  "history": history})  # fmt: skip
-    return best_w.copy(), history
+def _history_entry(
+    iteration: int,
+    best: float,
+    scores: np.ndarray,
+    es: cma.CMAEvolutionStrategy,
+    evaluations: int,
+    t0: float,
+) -> dict[str, Any]:
+    """One generation's entry of :func:`optimise_guidance`'s history."""
+    return {
+        "iteration": iteration,
+        "best": best,
+        "mean": float(scores.mean()),
+        "max": float(scores.max()),
+        "min": float(scores.min()),
+        "sigma": float(es.sigma),
+        "evaluations": evaluations,
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def _to_graph(x: np.ndarray, variables: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """The ``[V, 5]`` guidance graph of a CMA-ES solution (inf off the variables)."""
+    w = np.full(variables.shape, np.inf)
+    # BoundTransform already keeps x inside; clipping guards against round-off.
+    w[variables] = np.clip(x, lo, hi)
+    return w
+
+
+def _score_generation(
+    evaluate: Callable[[np.ndarray], float],
+    map_fn: Callable,
+    graphs: list[np.ndarray],
+    iteration: int,
+) -> np.ndarray:
+    """The checked throughputs of one generation's ``graphs``, scored through ``map_fn``."""
+    # As in _score, every evaluation gets its own copy.
+    return np.array([_checked(v, iteration) for v in map_fn(evaluate, [w.copy() for w in graphs])])
 
 
 def evaluate_guidance(
@@ -177,19 +227,18 @@ def evaluate_guidance(
     (and the agent ``policy`` proposing, if given).
 
     One heuristic table for w (no disk cache: every candidate graph is new), then per seed
-    a fresh uniform-goal :class:`~sjrl.world.World` and planner seeded alike, run for
-    ``steps`` timesteps, as :func:`sjrl.runner.run_seed` does in grid mode.
+    an episode (:class:`~sjrl.episode.Episode`: a fresh uniform-goal world and planner
+    seeded alike) of ``steps`` timesteps, as :func:`sjrl.runner.run_seed` runs in grid mode.
     """
-    model = get_model(model) if isinstance(model, str) else model
     w = guidance.validate(w, map_, source="candidate guidance")
-    table = HeuristicTable(map_, w, rotations=model.rotates)
-    throughputs = []
-    for seed in seeds:
-        world = World(map_, model, agents, int(seed))
-        plan = make_planner(planner, world, table, w, int(seed), policy)
-        for _ in range(steps):
-            world.step(plan.plan(world))
-        throughputs.append(world.throughput)
+    rotates = (get_model(model) if isinstance(model, str) else model).rotates
+    table = HeuristicTable(map_, w, rotations=rotates)
+    throughputs = [
+        Episode.start(map_, model, agents, int(seed), planner, table, w, policy)
+        .run(steps)
+        .throughput
+        for seed in seeds
+    ]
     if not throughputs:
         raise ValueError("evaluate_guidance needs at least one seed")
     return float(np.mean(throughputs))

@@ -1,6 +1,6 @@
 """Torch modules of SJRL: the agent policy, its critic and the environment (guidance) policy.
 
-``AgentNet`` (DESIGN.md section 8) runs per agent:
+``AgentNet`` (docs/architecture.md section 8) runs per agent:
 
 1. a CNN over the ``[7, view, view]`` observation (3x3 convolutions 7->16, 16->32 stride 2,
    32->64 stride 2 by default, ``widths``; then a linear layer to ``feature`` units);

@@ -1,4 +1,4 @@
-"""Observations of the learned agent policy, for all agents at once (DESIGN.md section 8).
+"""Observations of the learned agent policy, all agents at once (docs/architecture.md section 8).
 
 Frame: every view is centred on the agent's cell and drawn in the map's own frame, not
 turned with the agent: row-major, view row 0 is the northernmost row (the map's row 0 is

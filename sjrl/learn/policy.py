@@ -2,22 +2,28 @@
 
 Causal PIBT asks the policy for every agent's preferred candidate (E, S, W, N neighbour or
 stay) and tries it first, then the heuristic order; only FREE agents choose, so only their
-proposals matter (DESIGN.md section 5 and 8). The ablation's naive shields take the
+proposals matter (docs/architecture.md section 5 and 8). The ablation's naive shields take the
 proposals as they are: NVCS a next vertex per agent (the same policy), NACS a primitive
 action per agent (:class:`ActionPolicy`, ActionNet's head over FW, CR, CCR, W).
 """
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 import torch
 
+from sjrl.episode import Episode
 from sjrl.grid import Map
+from sjrl.guidance import HeuristicTable, resolve
+from sjrl.learn import checkpoint as ckpt
 from sjrl.learn.networks import ActionNet, AgentNet, CriticNet, as_tensors
-from sjrl.learn.obs import UNIFORM_COST, AgentInputs, ObservationBuilder, action_mask
+from sjrl.learn.obs import OBS_LAYOUT, UNIFORM_COST, AgentInputs, ObservationBuilder, action_mask
 from sjrl.planners.base import Planner
-from sjrl.planners.causal_pibt import CausalPIBT
-from sjrl.planners.shields import NACS, NVCS, action_keys
+from sjrl.planners.shields import action_keys
 from sjrl.world import World
 
 # The policy is a residual on the heuristic: its logits are the network's plus
@@ -100,51 +106,46 @@ class ActionPolicy(AgentPolicy):
         return np.asarray(choice, dtype=np.int64)
 
 
-class _Learned:
-    """A planner whose proposals come from an agent policy when the caller gives none."""
-
-    def __init__(self, world, heuristic, guidance, seed=0, policy: AgentPolicy | None = None):
-        super().__init__(world, heuristic, guidance, seed)
-        self.policy = policy
-
-    def plan(self, world: World, proposals: np.ndarray | None = None) -> np.ndarray:
-        if proposals is None and self.policy is not None:
-            proposals = self.policy.greedy(world, self)
-        return super().plan(world, proposals)
-
-
-class LearnedCausalPIBT(_Learned, CausalPIBT):
-    """Causal PIBT guided by a trained agent policy (sarl, sjrl) and/or a trained guidance
-    graph (serl, sjrl, cmaes: the graph arrives as ``guidance``)."""
-
-
-class LearnedNVCS(_Learned, NVCS):
-    """NVCS with a trained vertex policy (the seed paper's shield ablation)."""
-
-
-class LearnedNACS(_Learned, NACS):
-    """NACS with a trained primitive-action policy (:class:`ActionPolicy`)."""
-
-
-SHIELD_PLANNERS = {"causal_pibt": LearnedCausalPIBT, "nvcs": LearnedNVCS, "nacs": LearnedNACS}
-"""The planner class of each ``[train] shield`` (sjrl.scenario.SHIELDS)."""
-
-
 def policy_class(shield: str) -> type[AgentPolicy]:
     """The policy trained within ``shield``: actions for nacs, vertices otherwise."""
     return ActionPolicy if shield == "nacs" else AgentPolicy
 
 
-def learned_planner(name: str, world, heuristic, guidance, seed=0, policy=None) -> Planner:
-    """The planner ``name`` (a learned one runs within Causal PIBT, nvcs and nacs within
-    themselves) with ``policy`` proposing; ValueError where the policy's kind of
-    proposals does not fit the planner (an action policy needs nacs and only nacs)."""
-    shield = name if name in SHIELD_PLANNERS else "causal_pibt"
-    takes = "actions" if shield == "nacs" else "vertices"
-    if policy is not None and policy.proposes != takes:
-        raise ValueError(
-            f"this checkpoint's policy proposes {policy.proposes}, planner {name} takes {takes}"
-        )
-    planner = SHIELD_PLANNERS[shield](world, heuristic, guidance, seed, policy)
-    planner.name = name
-    return planner
+def load_trained(path: Path, map_: Map, model: str) -> tuple[np.ndarray | None, Any]:
+    """(guidance graph or None, agent policy or None) of a checkpoint for this map/model;
+    the policy is an ActionPolicy for a checkpoint trained within nacs."""
+    c = ckpt.load(path, map_, model, OBS_LAYOUT)
+    policy = None
+    if c.agent_state is not None:
+        kind = policy_class(c.meta.get("shield", "causal_pibt"))
+        actor = kind.network(**c.meta.get("actor_config", {}))
+        actor.load_state_dict(c.agent_state)
+        actor.eval()
+        policy = kind(map_, actor)
+    return c.guidance, policy
+
+
+def measure_inference(map_: Map, agents: int, steps: int) -> dict[str, float]:
+    """Mean milliseconds per timestep that an agent policy adds to Causal PIBT on
+    ``map_`` (r2, uniform guidance): ``obs_ms`` (observations), ``network_ms`` and their
+    sum ``inference_ms``. The policy is untrained: it costs what a trained one does."""
+    w = resolve("uniform", map_)
+    policy = AgentPolicy(map_)
+    table = HeuristicTable(map_, w, rotations=True)
+    episode = Episode.start(map_, "r2", agents, 0, "causal_pibt", table, w, policy)
+    obs_s, net_s = [], []
+
+    def propose(ep: Episode) -> np.ndarray:
+        t0 = time.perf_counter()
+        inputs, prior = policy.observe(ep.world, ep.planner)
+        t1 = time.perf_counter()
+        with torch.no_grad():
+            logits = policy.logits(*as_tensors(inputs), torch.from_numpy(prior))
+        obs_s.append(t1 - t0)
+        net_s.append(time.perf_counter() - t1)
+        return policy.proposals(ep.world, logits.argmax(1).numpy())
+
+    episode.run(steps, propose)
+    obs, net = np.array(obs_s), np.array(net_s)
+    return {"obs_ms": 1e3 * obs.mean(), "network_ms": 1e3 * net.mean(),
+            "inference_ms": 1e3 * (obs + net).mean()}  # fmt: skip

@@ -1,4 +1,4 @@
-"""Multi-agent PPO pieces (DESIGN.md section 8), independent of the networks.
+"""Multi-agent PPO pieces (docs/architecture.md section 8), independent of the networks.
 
 Read top to bottom as in CleanRL's ppo.py: the config, advantage estimation (standard GAE
 and its decision-point form for Causal PIBT agents, who act only when FREE), the seed's
@@ -101,7 +101,7 @@ class PPOConfig:
 
 
 AGENT_PPO = PPOConfig()
-"""The agent policy's settings (DESIGN.md section 8)."""
+"""The agent policy's settings (docs/architecture.md section 8)."""
 
 GUIDANCE_PPO = replace(
     AGENT_PPO, lr=5e-4, clip=0.1, value_coef=0.0, entropy_coef=0.0, num_minibatches=1
@@ -372,65 +372,118 @@ def ppo_update(
     which a gradient step was taken), ``charts/gradient_steps``, ``charts/early_stopped``
     (1.0 or 0.0) and, with ``batch["values"]``, ``losses/explained_variance``.
     """
-    advantages = batch["advantages"]
-    device = advantages.device
-    size = advantages.shape[0]
-    if "valid" in batch:
-        rows = torch.nonzero(batch["valid"].bool().reshape(size)).squeeze(1)
-    else:
-        rows = torch.arange(size, device=device)
-    n = int(rows.numel())
-    if n == 0:
-        raise ValueError("ppo_update: the batch has no valid rows")
-
-    advantages = advantages.detach().float().clone()
-    if config.normalize_advantages and n > 1:
-        picked = advantages[rows]
-        advantages[rows] = (picked - picked.mean()) / (picked.std() + 1e-8)
+    size = batch["advantages"].shape[0]
+    rows = _valid_rows(batch, size)
+    advantages = _training_advantages(batch["advantages"], rows, config.normalize_advantages)
     params = _parameters(policy, value_fn, optimizer)
     groups = batch["group"].reshape(size)[rows] if "group" in batch else None
 
-    sums = dict.fromkeys(("policy", "value", "entropy", "clipfrac"), 0.0)
-    evaluated, steps, epochs_run, stopped, approx_kl = 0, 0, 0, False, 0.0
+    evaluated: list[dict[str, float]] = []
+    gradient_steps, epochs_run, stopped = 0, 0, False
     for _epoch in range(config.epochs):
-        stepped = False
-        for index in _minibatches(rows, groups, config.num_minibatches, generator):
-            mb = {
-                key: value[index]
-                if isinstance(value, torch.Tensor) and value.ndim and value.shape[0] == size
-                else value
-                for key, value in batch.items()
-            }
-            mb["index"] = index
-            logp, entropy, values = _distribution(forward(mb), mb)
-            loss, parts = ppo_loss(
-                logp, mb["logp_old"], advantages[index], entropy, values, mb.get("returns"),
-                config,
-            )
-            evaluated += 1
-            for key in sums:
-                sums[key] += float(parts[key])
-            approx_kl = float(parts["approx_kl"])
-            # "not <=" also stops on a NaN KL (a diverged policy).
-            if config.target_kl is not None and not approx_kl <= config.target_kl:
-                stopped = True
-                break
-            optimizer.zero_grad()
-            loss.backward()
-            nn.utils.clip_grad_norm_(params, config.max_grad_norm)
-            optimizer.step()
-            steps += 1
-            stepped = True
-        epochs_run += stepped
+        minibatches = _minibatches(rows, groups, config.num_minibatches, generator)
+        parts, stopped = _train_epoch(
+            forward, optimizer, params, batch, advantages, minibatches, config
+        )
+        # The minibatch that stopped the update was evaluated but took no step.
+        steps = len(parts) - 1 if stopped else len(parts)
+        evaluated += parts
+        gradient_steps += steps
+        epochs_run += steps > 0
         if stopped:
             break
+    return _ppo_metrics(batch, rows, evaluated, epochs_run, gradient_steps, stopped)
 
-    metrics = {f"losses/{key}": total / evaluated for key, total in sums.items()}
-    metrics["losses/approx_kl"] = approx_kl
+
+def _valid_rows(batch: Mapping[str, torch.Tensor], size: int) -> torch.Tensor:
+    """The indices of the batch rows that are samples (every row without ``batch["valid"]``)."""
+    if "valid" in batch:
+        rows = torch.nonzero(batch["valid"].bool().reshape(size)).squeeze(1)
+    else:
+        rows = torch.arange(size, device=batch["advantages"].device)
+    if rows.numel() == 0:
+        raise ValueError("ppo_update: the batch has no valid rows")
+    return rows
+
+
+def _training_advantages(
+    advantages: torch.Tensor, rows: torch.Tensor, normalize: bool
+) -> torch.Tensor:
+    """A detached float copy of the advantages, standardised over ``rows`` if ``normalize``."""
+    advantages = advantages.detach().float().clone()
+    if normalize and rows.numel() > 1:
+        picked = advantages[rows]
+        advantages[rows] = (picked - picked.mean()) / (picked.std() + 1e-8)
+    return advantages
+
+
+def _train_epoch(
+    forward: Forward,
+    optimizer: torch.optim.Optimizer,
+    params: list[nn.Parameter],
+    batch: Mapping[str, torch.Tensor],
+    advantages: torch.Tensor,
+    minibatches: list[torch.Tensor],
+    config: PPOConfig,
+) -> tuple[list[dict[str, float]], bool]:
+    """One pass over ``minibatches``, a gradient step each; ``(parts, stopped)``.
+
+    ``parts`` are the loss parts of every minibatch evaluated; ``stopped`` says that the
+    last one's approx KL ended the update before its step.
+    """
+    evaluated = []
+    for index in minibatches:
+        mb = _cut_minibatch(batch, index, advantages.shape[0])
+        logp, entropy, values = _distribution(forward(mb), mb)
+        loss, parts = ppo_loss(
+            logp, mb["logp_old"], advantages[index], entropy, values, mb.get("returns"), config
+        )
+        evaluated.append({key: float(value) for key, value in parts.items()})
+        # "not <=" also stops on a NaN KL (a diverged policy).
+        if config.target_kl is not None and not evaluated[-1]["approx_kl"] <= config.target_kl:
+            return evaluated, True
+        optimizer.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(params, config.max_grad_norm)
+        optimizer.step()
+    return evaluated, False
+
+
+def _cut_minibatch(
+    batch: Mapping[str, torch.Tensor], index: torch.Tensor, size: int
+) -> dict[str, torch.Tensor]:
+    """The rows ``index`` of every tensor in ``batch`` with ``size`` rows, the rest unchanged,
+    and ``"index"`` itself."""
+    mb = {
+        key: value[index]
+        if isinstance(value, torch.Tensor) and value.ndim and value.shape[0] == size
+        else value
+        for key, value in batch.items()
+    }
+    mb["index"] = index
+    return mb
+
+
+def _ppo_metrics(
+    batch: Mapping[str, torch.Tensor],
+    rows: torch.Tensor,
+    evaluated: list[dict[str, float]],
+    epochs_run: int,
+    gradient_steps: int,
+    stopped: bool,
+) -> dict[str, float]:
+    """The metrics :func:`ppo_update` returns, from the loss parts of its minibatches."""
+    sums = dict.fromkeys(("policy", "value", "entropy", "clipfrac"), 0.0)
+    for parts in evaluated:
+        for key in sums:
+            sums[key] += parts[key]
+    metrics = {f"losses/{key}": total / len(evaluated) for key, total in sums.items()}
+    metrics["losses/approx_kl"] = evaluated[-1]["approx_kl"]
     metrics["charts/epochs_run"] = float(epochs_run)
-    metrics["charts/gradient_steps"] = float(steps)
+    metrics["charts/gradient_steps"] = float(gradient_steps)
     metrics["charts/early_stopped"] = float(stopped)
     if "values" in batch and "returns" in batch:
+        size = batch["advantages"].shape[0]
         metrics["losses/explained_variance"] = explained_variance(
             batch["values"].reshape(size)[rows], batch["returns"].reshape(size)[rows]
         )

@@ -17,14 +17,11 @@ The guidance graph stays uniform (the warm-up setting of the seed paper). With
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import functools
-import multiprocessing
 import sys
 import time
-from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,6 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from sjrl.episode import Episode
 from sjrl.grid import Map, load_map
 from sjrl.guidance import HeuristicTable, resolve
 from sjrl.kinematics import get_model
@@ -39,7 +37,7 @@ from sjrl.learn import checkpoint as ckpt
 from sjrl.learn.cmaes import evaluate_guidance, optimise_guidance
 from sjrl.learn.networks import GuidanceNet, as_tensors, valid_edges
 from sjrl.learn.obs import OBS_LAYOUT, neighbours
-from sjrl.learn.policy import SHIELD_PLANNERS, AgentPolicy, LearnedCausalPIBT, policy_class
+from sjrl.learn.policy import AgentPolicy, policy_class
 from sjrl.learn.ppo import (
     GUIDANCE_PPO,
     PPOConfig,
@@ -49,23 +47,9 @@ from sjrl.learn.ppo import (
     ppo_update,
     shared_rewards,
 )
-from sjrl.runner import START_METHOD
-from sjrl.scenario import REWARDS, Scenario
-from sjrl.world import World
-
-
-def load_trained(path: Path, map_: Map, model: str) -> tuple[np.ndarray | None, Any]:
-    """(guidance graph or None, agent policy or None) of a checkpoint for this map/model;
-    the policy is an ActionPolicy for a checkpoint trained within nacs."""
-    c = ckpt.load(path, map_, model, OBS_LAYOUT)
-    policy = None
-    if c.agent_state is not None:
-        kind = policy_class(c.meta.get("shield", "causal_pibt"))
-        actor = kind.network(**c.meta.get("actor_config", {}))
-        actor.load_state_dict(c.agent_state)
-        actor.eval()
-        policy = kind(map_, actor)
-    return c.guidance, policy
+from sjrl.pool import worker_map
+from sjrl.registry import REWARDS
+from sjrl.scenario import Scenario
 
 
 @dataclass
@@ -100,8 +84,8 @@ def rollout(
     share = reward == "shared"
     start = time.perf_counter()
     heuristic, distance = rollout_tables(map_, model, w)
-    world = World(map_, model, agents, seed=seed)
-    planner = SHIELD_PLANNERS[shield](world, heuristic, w, seed)
+    episode = Episode.start(map_, model, agents, seed, shield, heuristic, w)
+    world, planner = episode.world, episode.planner
     v, choices = policy.builder.view, policy.actor.config["outputs"]
     obs = np.zeros((steps, agents, 7, v, v), np.float32)
     cand = np.zeros((steps, agents, 5), np.float32)
@@ -113,8 +97,18 @@ def rollout(
     decision = np.zeros((steps, agents), bool)
     rewards = np.zeros((steps, agents), np.float32)
     nbr_index, nbr_valid = [], []
-    states = 4 * world.pos + world.ori if world.model.rotates else world.pos
-    for t in range(steps):
+    # The unit-cost distance rows of the goals held at t, and each agent's distance to its
+    # goal before timestep t's move: the progress part of the reward.
+    goal_rows: tuple[np.ndarray, np.ndarray] | None = None
+    before = np.zeros(agents)
+
+    def states() -> np.ndarray:
+        return 4 * world.pos + world.ori if world.model.rotates else world.pos
+
+    def propose(_: Episode) -> np.ndarray:
+        """Sample every agent's choice and record what PPO needs of timestep t."""
+        nonlocal goal_rows, before
+        t = world.t
         inputs, prior[t] = policy.observe(world, planner)
         with torch.no_grad():
             tensors = as_tensors(inputs)
@@ -128,14 +122,17 @@ def rollout(
         nbr_valid.append(inputs.nbr_valid)
         actions[t] = choice.numpy()
         decision[t] = planner.free(world)  # e.g. Causal PIBT's FREE agents
-        goals = world.goal.copy()
-        table, row = distance.rows(goals)
-        before = table[row, states]
-        world.step(planner.plan(world, policy.proposals(world, actions[t])))
-        states = 4 * world.pos + world.ori if world.model.rotates else world.pos
-        progress = before - table[row, states]  # dist to the goal held at t
-        own = -1.0 + progress
-        rewards[t] = shared_rewards(own, *neighbours(world, 2)) if share else own
+        goal_rows = distance.rows(world.goal.copy())  # the step hands out new goals
+        table, row = goal_rows
+        before = table[row, states()]
+        return policy.proposals(world, actions[t])
+
+    def reward(_: Episode, __: np.ndarray) -> None:
+        table, row = goal_rows
+        own = -1.0 + (before - table[row, states()])
+        rewards[world.t - 1] = shared_rewards(own, *neighbours(world, 2)) if share else own
+
+    episode.run(steps, propose, reward)
     with torch.no_grad():
         last = policy.critic(*as_tensors(policy.inputs(world, planner))).numpy()
     seconds = time.perf_counter() - start
@@ -244,6 +241,23 @@ def agent_update(policy: AgentPolicy, optimizer, rolls: list[Rollout], config: P
     return ppo_update(policy.actor, policy.critic, optimizer, batch, config, forward, gen)
 
 
+def measure_training_speed(map_: Map, agents: int = 32, steps: int = 64) -> dict[str, float]:
+    """What one SARL iteration costs on ``map_`` (r2, uniform guidance, an untrained
+    policy): ``agent_steps_per_s`` of a rollout of ``agents`` x ``steps``, and
+    ``update_s``, the seconds of the PPO update on it."""
+    w = resolve("uniform", map_)
+    policy = AgentPolicy(map_)
+    gen = torch.Generator().manual_seed(0)
+    rollout_tables(map_, "r2", w)  # built once per training run, not per rollout
+    roll = rollout(map_, "r2", agents, steps, 0, policy, w, gen)
+    config = PPOConfig(lr=1e-3, rollout_steps=steps)
+    optimizer = make_optimizer([*policy.actor.parameters(), *policy.critic.parameters()], config)
+    t0 = time.perf_counter()
+    agent_update(policy, optimizer, [roll], config, gen)
+    return {"agent_steps_per_s": agents * steps / roll.seconds,
+            "update_s": time.perf_counter() - t0}  # fmt: skip
+
+
 def train(scenario: Scenario, out: Path, iterations: int | None = None, resume: bool = False,
           progress: bool = True) -> dict[str, Any]:  # fmt: skip
     """Train ``scenario.train.method``; writes ``out``.pt/.json and ``out``.csv."""
@@ -288,7 +302,7 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
                        optimizer=optimizer)  # fmt: skip
     start_it, rows = state.restore() if resume else (0, [])
     log = TrainLog(out, iterations, progress, rows)
-    with _process_map(spec.workers) as map_fn:
+    with worker_map(spec.workers) as map_fn:
         for it in range(start_it, iterations):
             rolls, seconds = collect(map_, model, agents, steps, _rollout_seeds(spec, it), policy,
                                      w, gen, spec.shield, spec.reward, map_fn)  # fmt: skip
@@ -338,11 +352,19 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     score = _guidance_score(scenario, map_)
     # The default hangs on the scenario, not on --iterations, so that resuming is stable.
     warmup = max(1, spec.iterations // 3) if spec.warmup is None else spec.warmup
-    state = TrainState(out, "sjrl", gen, actor=policy.actor, critic=policy.critic,
-                       agent_optimizer=agent_opt, guidance=net, guidance_optimizer=guide_opt)
+    state = TrainState(
+        out,
+        "sjrl",
+        gen,
+        actor=policy.actor,
+        critic=policy.critic,
+        agent_optimizer=agent_opt,
+        guidance=net,
+        guidance_optimizer=guide_opt,
+    )
     start_it, rows = state.restore() if resume else (0, [])
     log = TrainLog(out, iterations, progress, rows)
-    with _process_map(spec.workers) as map_fn:
+    with worker_map(spec.workers) as map_fn:
         for it in range(start_it, iterations):
             t0 = time.perf_counter()
             w = uniform_w
@@ -400,7 +422,7 @@ def _train_cmaes(scenario, map_, out, iterations, resume, progress) -> dict[str,
     def save(run: dict[str, Any]) -> None:
         state.save(run["history"][-1]["iteration"], run["history"], run=run)
 
-    with _process_map(spec.workers) as map_fn:
+    with worker_map(spec.workers) as map_fn:
         best, history = optimise_guidance(
             map_, evaluate, iterations, popsize=spec.popsize, seed=spec.seed, x0=x0,
             progress=lambda entry: log.add(entry, "best"), map_fn=map_fn,
@@ -416,11 +438,8 @@ def guidance_features(map_: Map, model: str, agents: int, steps: int, seed: int)
     """The guidance network's input [3, H, W]: obstacles, and the visitation and traversal
     frequencies (each scaled to [0, 1]) of a warm-up run of causal_pibt on uniform costs."""
     w = resolve("uniform", map_)
-    world = World(map_, model, agents, seed=seed)
     heuristic, _ = rollout_tables(map_, model, w)  # SJRL's warm-up rollouts reuse it
-    planner = LearnedCausalPIBT(world, heuristic, w, seed)
-    for _ in range(steps):
-        world.step(planner.plan(world))
+    world = Episode.start(map_, model, agents, seed, "causal_pibt", heuristic, w).run(steps).world
     visits = world.occupancy.astype(np.float64)
     moves = visits - world.wait_count  # timesteps spent moving or rotating, per vertex
     features = np.zeros((3, map_.height, map_.width), np.float32)
@@ -492,7 +511,7 @@ def _train_serl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     state = TrainState(out, "serl", gen, guidance=net, optimizer=optimizer)
     start_it, rows = state.restore() if resume else (0, [])
     log = TrainLog(out, iterations, progress, rows)
-    with _process_map(spec.workers) as map_fn:
+    with worker_map(spec.workers) as map_fn:
         for it in range(start_it, iterations):
             t0 = time.perf_counter()
             samples = [
@@ -523,19 +542,6 @@ def _rollout_seeds(spec, it: int) -> list[int]:
     """The world seeds of iteration ``it``'s ``[train] rollouts`` rollouts."""
     first = spec.seed * 100003 + it * spec.rollouts
     return list(range(first, first + spec.rollouts))
-
-
-@contextlib.contextmanager
-def _process_map(workers: int) -> Iterator[Callable]:
-    """``map`` for an iteration's rollouts and scoring runs: the builtin one, or a pool of
-    ``workers`` processes (started as sjrl run's; every task carries what it needs, the
-    agent policy included, and runs on one thread). Results do not depend on the count."""
-    if workers == 1:
-        yield map
-        return
-    context = multiprocessing.get_context(START_METHOD)
-    with ProcessPoolExecutor(workers, mp_context=context) as pool:
-        yield pool.map
 
 
 class TrainState:

@@ -6,7 +6,7 @@ import numpy as np
 
 from sjrl.guidance import HeuristicTable
 from sjrl.planners.common import candidate_order, update_priorities
-from sjrl.scenario import PLANNERS
+from sjrl.registry import PLANNERS
 from sjrl.world import World
 
 
@@ -15,13 +15,19 @@ class Planner:
 
     Planners keep PIBT priorities between calls; they draw tie-breaking noise from their
     own generator, seeded like the world, so runs are reproducible. ``proposals`` is the
-    hook for learned policies: a preferred next vertex per agent (-1 for none), tried
-    before the heuristic order.
+    hook for learned policies: a preferred next vertex per agent (-1 for none; a primitive
+    action per agent for NACS), tried before the heuristic order. A planner given an agent
+    ``policy`` asks it for the proposals when the caller gives none: any object with
+    ``greedy(world, planner) -> proposals`` and ``proposes`` ("vertices" or "actions"),
+    such as sjrl.learn.policy.AgentPolicy; planners never import torch.
     """
 
     name = "planner"
+    proposes = "vertices"  # what ``proposals`` holds; NACS takes actions
 
-    def __init__(self, world: World, heuristic: HeuristicTable, guidance: np.ndarray, seed=0):
+    def __init__(
+        self, world: World, heuristic: HeuristicTable, guidance: np.ndarray, seed=0, policy=None
+    ):
         models = PLANNERS[self.name]
         if world.model.name not in models:
             raise ValueError(
@@ -30,6 +36,7 @@ class Planner:
             )
         self.heuristic = heuristic
         self.guidance = guidance
+        self.policy = policy
         self.rng = np.random.default_rng([seed, 0x5EED])
         n = world.num_agents
         # Unique fractional tie-breakers, as in PIBT.
@@ -37,6 +44,12 @@ class Planner:
         self.rotates = world.model.rotates
 
     def plan(self, world: World, proposals: np.ndarray | None = None) -> np.ndarray:
+        """The joint action of this timestep (the agent policy's proposals by default)."""
+        if proposals is None and self.policy is not None:
+            proposals = self.policy.greedy(world, self)
+        return self._plan(world, proposals)
+
+    def _plan(self, world: World, proposals: np.ndarray | None) -> np.ndarray:
         raise NotImplementedError
 
     def free(self, world: World) -> np.ndarray:

@@ -21,8 +21,8 @@ from sjrl.world import World
 class CausalPIBT(Planner):
     name = "causal_pibt"
 
-    def __init__(self, world: World, heuristic, guidance, seed=0):
-        super().__init__(world, heuristic, guidance, seed)
+    def __init__(self, world: World, heuristic, guidance, seed=0, policy=None):
+        super().__init__(world, heuristic, guidance, seed, policy)
         # An agent is FREE when it stands on its subgoal, BUSY otherwise.
         self.subgoal = world.pos.copy()
 
@@ -30,7 +30,7 @@ class CausalPIBT(Planner):
         """FREE agents (on their subgoal) choose; BUSY ones keep going."""
         return self.subgoal == world.pos
 
-    def plan(self, world: World, proposals: np.ndarray | None = None) -> np.ndarray:
+    def _plan(self, world: World, proposals: np.ndarray | None) -> np.ndarray:
         pos, V = world.pos, world.map.num_vertices
         order = self._advance_priorities(world)
         cand = self._candidates(world, proposals)

@@ -19,7 +19,7 @@ from sjrl.world import World
 class PIBT(Planner):
     name = "pibt"
 
-    def plan(self, world: World, proposals: np.ndarray | None = None) -> np.ndarray:
+    def _plan(self, world: World, proposals: np.ndarray | None) -> np.ndarray:
         pos, n, V = world.pos, world.num_agents, world.map.num_vertices
         order = self._advance_priorities(world)
         cand = self._candidates(world, proposals)

@@ -38,7 +38,7 @@ class NVCS(_Shield):
 
     name = "nvcs"
 
-    def plan(self, world: World, proposals: np.ndarray | None = None) -> np.ndarray:
+    def _plan(self, world: World, proposals: np.ndarray | None) -> np.ndarray:
         order = self._advance_priorities(world)
         return self._shielded(world, order, self._vertex_proposals(world, proposals))
 
@@ -47,8 +47,9 @@ class NACS(_Shield):
     """Naive action-based shield: proposals are the model's action codes."""
 
     name = "nacs"
+    proposes = "actions"
 
-    def plan(self, world: World, proposals: np.ndarray | None = None) -> np.ndarray:
+    def _plan(self, world: World, proposals: np.ndarray | None) -> np.ndarray:
         order = self._advance_priorities(world)
         if proposals is not None:
             actions = np.asarray(proposals, dtype=np.int64)

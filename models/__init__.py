@@ -1,0 +1,1 @@
+"""Package data: ``diffbot.xml``, the MJCF of one robot (installed as ``sjrl.models``)."""

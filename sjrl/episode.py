@@ -1,0 +1,78 @@
+"""The one timestep loop: a World and a planner, one committed timestep at a time.
+
+Every run of the discrete world goes through :class:`Episode`: each seed of ``sjrl run``
+(on the grid, and under physics as the executor's planning step), the bench timings, the
+scoring of guidance graphs in CMA-ES and SERL, the training rollouts and the branches of
+the headroom oracle. A timestep is: ask the planner (with the caller's proposals, if any),
+time it, commit the joint move to the world (which checks it against the model).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from sjrl.grid import Map
+from sjrl.guidance import HeuristicTable
+from sjrl.planners import Planner, make_planner
+from sjrl.world import World
+
+# ``propose(episode)``: this timestep's proposals (None: the planner's own choice).
+Propose = Callable[["Episode"], np.ndarray | None]
+# ``after(episode, arrived)``: called after each timestep with the agents that finished a goal.
+After = Callable[["Episode", np.ndarray], None]
+
+
+class Episode:
+    """``world`` driven by ``planner``. ``plan_s`` and ``world_s`` hold, per timestep run
+    here, the seconds spent in ``planner.plan`` and in ``world.step``."""
+
+    def __init__(self, world: World, planner: Planner) -> None:
+        self.world, self.planner = world, planner
+        self.plan_s: list[float] = []
+        self.world_s: list[float] = []
+
+    @classmethod
+    def start(
+        cls,
+        map_: Map,
+        model: str,
+        agents: int,
+        seed: int,
+        planner: str,
+        heuristic: HeuristicTable,
+        guidance: np.ndarray,
+        policy=None,
+        tasks: str | Path = "uniform",
+    ) -> Episode:
+        """A fresh world of ``agents`` agents and the planner called ``planner``, both
+        seeded with ``seed`` (``policy``: a learned planner's agent policy)."""
+        world = World(map_, model, agents, seed, tasks)
+        return cls(world, make_planner(planner, world, heuristic, guidance, seed, policy))
+
+    def step(self, proposals: np.ndarray | None = None) -> np.ndarray:
+        """Plan and commit one timestep; the agents that finished a goal."""
+        t0 = time.perf_counter()
+        actions = self.planner.plan(self.world, proposals)
+        t1 = time.perf_counter()
+        arrived = self.world.step(actions)
+        self.plan_s.append(t1 - t0)
+        self.world_s.append(time.perf_counter() - t1)
+        return arrived
+
+    def run(self, steps: int, propose: Propose | None = None, after: After | None = None):
+        """Run ``steps`` timesteps; returns the episode. ``propose`` gives each timestep's
+        proposals, ``after`` sees each timestep's result."""
+        for _ in range(steps):
+            arrived = self.step(None if propose is None else propose(self))
+            if after is not None:
+                after(self, arrived)
+        return self
+
+    @property
+    def throughput(self) -> float:
+        """Finished goals per timestep so far."""
+        return self.world.throughput

@@ -1,0 +1,84 @@
+"""Every list of names sjrl knows, in one place.
+
+The scenario checker, the planners, the command line and physics all read these; nothing
+else spells them out. Where the names belong to data (the robot presets, the fidelities'
+physics steps, the disturbance levels' numbers), they are taken from that data, so the two
+cannot drift apart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields
+
+from sjrl import kinematics
+from sjrl.physics.params import FIDELITIES, LEVELS, PRESETS, DisturbanceParams, RobotParams
+
+MODELS = tuple(kinematics.MODELS)
+DEFAULT_MODEL = "r2"
+
+# Planner name -> the models it can plan for. The first planner listed for a model is
+# that model's default planner.
+PLANNERS: dict[str, tuple[str, ...]] = {
+    "causal_pibt": ("r2", "robust"),
+    "nvcs": ("r2", "robust"),
+    "nacs": ("r2", "robust"),
+    "pibt": ("standard", "rotation"),
+    # Learned: Causal PIBT with a trained agent policy and/or guidance graph (checkpoint).
+    "sarl": ("r2", "robust"),
+    "serl": ("r2", "robust"),
+    "sjrl": ("r2", "robust"),
+    "cmaes": ("r2", "robust"),
+}
+# The learned planners, which are also the methods `sjrl train` trains.
+LEARNED_PLANNERS = ("sarl", "serl", "sjrl", "cmaes")
+# The planners an agent policy acts within ([train] shield): Causal PIBT, and the naive
+# shields of the ablation, which run such a policy with a checkpoint of their own.
+SHIELDS = ("causal_pibt", "nvcs", "nacs")
+CHECKPOINT_PLANNERS = (*LEARNED_PLANNERS, "nvcs", "nacs")
+# The agent policy's reward ([train] reward): own + mean of the 5x5 view (the seed's), or own.
+REWARDS = ("shared", "own")
+# `sjrl eval`'s methods: NORL (causal_pibt without a checkpoint) and the learned planners.
+EVAL_METHODS = ("norl", *LEARNED_PLANNERS)
+
+GUIDANCE_NAMED = ("uniform", "expert")
+EXECUTION_MODES = ("grid", "physics")
+DISPATCH_MODES = ("adg", "timed")
+
+ROBOT_PRESETS = tuple(PRESETS)
+# (FIDELITIES comes from sjrl.physics.params: the fidelities with their physics steps.)
+DISTURBANCE_LEVELS = tuple(LEVELS)
+# [robot] and [disturbance] keys that override a preset's or level's numbers: the numeric
+# fields of the parameter dataclasses (the robot's fidelity and merge flag are keys of
+# their own; wheel_margin is an internal margin, not a scenario key).
+ROBOT_NUMBERS = tuple(
+    f.name
+    for f in fields(RobotParams)
+    if f.name not in ("fidelity", "merge_forward", "wheel_margin")
+)
+DISTURBANCE_NUMBERS = tuple(f.name for f in fields(DisturbanceParams))
+
+
+def default_planner(model: str | None) -> str:
+    """The first planner that plans for ``model`` (causal_pibt for an unknown model)."""
+    return next((p for p, models in PLANNERS.items() if model in models), "causal_pibt")
+
+
+__all__ = [
+    "CHECKPOINT_PLANNERS",
+    "DEFAULT_MODEL",
+    "DISPATCH_MODES",
+    "DISTURBANCE_LEVELS",
+    "DISTURBANCE_NUMBERS",
+    "EVAL_METHODS",
+    "EXECUTION_MODES",
+    "FIDELITIES",
+    "GUIDANCE_NAMED",
+    "LEARNED_PLANNERS",
+    "MODELS",
+    "PLANNERS",
+    "REWARDS",
+    "ROBOT_NUMBERS",
+    "ROBOT_PRESETS",
+    "SHIELDS",
+    "default_planner",
+]

@@ -77,20 +77,16 @@ def execute(
     plan_step: Callable[[], np.ndarray],
     params: RobotParams,
     disturbance: DisturbanceParams,
-    dispatch: str = "adg",
-    lead: int = 10,
-    steps: int = 512,
-    seed: int = 0,
     poses_path: Path | None = None,
-    record_path: Path | None = None,
+    **options: Any,
 ) -> dict[str, Any]:
-    """Execute ``steps`` planned timesteps physically; the physical figures.
+    """Execute planned timesteps physically; the ``physical`` part of the run summary.
 
     ``plan_step()`` plans and commits one timestep of ``world`` and returns the agents
-    that finished a goal. Returns the ``physical`` part of the run summary.
+    that finished a goal; ``options`` are the :class:`Executor`'s (dispatch, lead, steps,
+    seed, record_path). With ``poses_path`` the pose log is written there.
     """
-    executor = Executor(world, plan_step, params, disturbance, dispatch=dispatch, lead=lead,
-                        steps=steps, seed=seed, record_path=record_path)  # fmt: skip
+    executor = Executor(world, plan_step, params, disturbance, **options)
     result = executor.run()
     if poses_path is not None:
         executor.save_poses(poses_path)

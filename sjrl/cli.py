@@ -408,7 +408,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         scenario, progress=not args.quiet, keep_trace_of_first_seed=keep_trace, setup=setup
     )
     if not args.quiet:
-        print(format_summary(summary))
+        print(runner.format_summary(summary))
     written = _write_run_outputs(scenario, setup, summary)
     code = EXIT_OK
     if baseline is not None:
@@ -652,77 +652,6 @@ def cmd_validate(args: argparse.Namespace) -> int:
 # Output helpers -------------------------------------------------------------------------
 
 
-def format_summary(summary: dict[str, Any]) -> str:
-    """The table `sjrl run` prints: one row per seed and a mean ± std row."""
-    head = (
-        f"{summary['scenario']}: {summary['map']} ({summary['height']}x{summary['width']}, "
-        f"{summary['free_cells']} free), model {summary['model']}, planner "
-        f"{summary['planner']}, guidance {Path(summary['guidance']).name}, "
-        f"{summary['agents']} agents, {summary['steps']} steps"
-    )
-    columns = [
-        ("throughput", "throughput", "{:.4f}"),
-        ("finished", "finished", "{:.0f}"),
-        ("planner_ms_per_step", "planner ms/step", "{:.3f}"),
-        ("wait_fraction", "wait frac", "{:.4f}"),
-        ("mpd", "MPD", "{:.2f}"),
-    ]
-    rows = [["seed", *(title for _, title, _ in columns)]]
-    for i, seed in enumerate(summary["seeds"]):
-        rows.append([str(seed), *(fmt.format(summary[k]["per_seed"][i]) for k, _, fmt in columns)])
-    if len(summary["seeds"]) > 1:
-        rows.append(
-            [
-                "mean ± std",
-                *(
-                    f"{fmt.format(summary[k]['mean'])} ± {fmt.format(summary[k]['std'])}"
-                    if k != "finished"
-                    else f"{summary[k]['mean']:.1f} ± {summary[k]['std']:.1f}"
-                    for k, _, fmt in columns
-                ),
-            ]
-        )
-    widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
-    lines = [head]
-    for k, row in enumerate(rows):
-        lines.append("  ".join(cell.rjust(w) for cell, w in zip(row, widths, strict=True)))
-        if k == 0 or (k == len(rows) - 2 and len(summary["seeds"]) > 1):
-            lines.append("  ".join("-" * w for w in widths))
-    if "physical" in summary:
-        lines.append(format_physical(summary))
-    cache = "cached" if summary["heuristic_cached"] else f"{summary['heuristic_s']:.2f} s"
-    lines.append(
-        f"heuristic: {cache}; wall {summary['total_wall_s']:.2f} s on "
-        f"{summary['jobs']} process{'es' if summary['jobs'] > 1 else ''}"
-    )
-    return "\n".join(lines)
-
-
-PHYSICAL_COLUMNS = (
-    ("goals_per_min", "goals/min", "{:.2f}"),
-    ("throughput_per_nominal_step", "goals/nominal step", "{:.3f}"),
-    ("executed_over_planned", "executed/planned", "{:.3f}"),
-    ("min_clearance_m", "min clearance m", "{:.3f}"),
-    ("contacts", "contacts", "{:.0f}"),
-    ("near_misses", "near misses", "{:.0f}"),
-    ("realtime_factor", "x real time", "{:.1f}"),
-)
-
-
-def format_physical(summary: dict[str, Any]) -> str:
-    """The physical-execution part of the `sjrl run` table (mean ± std over seeds)."""
-    phys = summary["physical"]
-    ex, robot, dist = summary["execution"], summary["robot"], summary["disturbance"]
-    lines = [
-        f"physics: {robot['fidelity']} robots ({robot['preset']}), dispatch {ex['dispatch']}, "
-        f"lead {ex['lead']}, disturbance {dist['level']}"
-    ]
-    for key, title, fmt in PHYSICAL_COLUMNS:
-        value = phys[key]
-        lines.append(f"  {title:>20}: {fmt.format(value['mean'])} ± {fmt.format(value['std'])}")
-    return "\n".join(lines)
-
-
 def _check_writable(path: Path) -> None:
     """Fail early (before the run) when an output cannot be written."""
     if path.is_dir():
@@ -768,7 +697,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     keep_freed_memory()
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args, unknown = parser.parse_known_args(argv)
     except UsageError as err:
         return _fail(str(err))
     except SystemExit as exit_:  # --help and --version
@@ -776,6 +705,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
+    if unknown:  # point at the command's own help, which lists its flags
+        flags = " ".join(unknown)
+        return _fail(f"unrecognized arguments: {flags} (see 'sjrl {args.command} --help')")
     try:
         return int(args.func(args))
     except (UsageError, ScenarioError, MapError, GuidanceError, BaselineError) as err:

@@ -41,7 +41,7 @@ def parse_pair(text: str) -> tuple[str, str]:
     """``MODEL:PLANNER`` (or ``MODEL`` for its default planner) -> (model, planner)."""
     model, _, planner = text.partition(":")
     if not planner:
-        planner = default_planner(model) if any(model in m for m in PLANNERS.values()) else ""
+        planner = default_planner(model)
     if planner not in PLANNERS or model not in PLANNERS[planner]:
         raise ScenarioError(f"--pairs: {text!r} is not a MODEL:PLANNER pair a planner supports")
     return model, planner

@@ -3,8 +3,9 @@
 :func:`prepare` turns a scenario into a map, a guidance graph and a heuristic table (and
 is where input problems surface); :func:`run_seed` runs one seed; :func:`run_scenario`
 runs every seed (in parallel processes when ``jobs > 1``) and returns the summary that
-``sjrl run --json`` writes (fields documented in docs/cli.md). The throughput gate
-(:func:`make_baseline`, :func:`check_baseline`) compares a summary with a stored one.
+``sjrl run --json`` writes (fields documented in docs/cli.md), :func:`format_summary` the
+table ``sjrl run`` prints. The throughput gate (:func:`make_baseline`,
+:func:`check_baseline`) compares a summary with a stored one.
 """
 
 from __future__ import annotations
@@ -194,8 +195,7 @@ def run_seed(
             record_path=scenario.output.record if keep_trace else None,
         )
     else:
-        for _ in range(scenario.run.steps):
-            plan_step()
+        episode.run(scenario.run.steps, after=None if on_step is None else lambda *_: on_step())
     step_s = np.array(episode.plan_s)
     positions, _ = world.history
     result: dict[str, Any] = {
@@ -343,6 +343,80 @@ def _summarize(
 def summary_json(summary: dict[str, Any]) -> dict[str, Any]:
     """The summary without the in-memory extras (``first_seed``), ready for json.dump."""
     return {k: v for k, v in summary.items() if k != "first_seed"}
+
+
+# Tables -----------------------------------------------------------------------------
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """The table `sjrl run` prints: one row per seed and a mean ± std row."""
+    head = (
+        f"{summary['scenario']}: {summary['map']} ({summary['height']}x{summary['width']}, "
+        f"{summary['free_cells']} free), model {summary['model']}, planner "
+        f"{summary['planner']}, guidance {Path(summary['guidance']).name}, "
+        f"{summary['agents']} agents, {summary['steps']} steps"
+    )
+    columns = [
+        ("throughput", "throughput", "{:.4f}"),
+        ("finished", "finished", "{:.0f}"),
+        ("planner_ms_per_step", "planner ms/step", "{:.3f}"),
+        ("wait_fraction", "wait frac", "{:.4f}"),
+        ("mpd", "MPD", "{:.2f}"),
+    ]
+    rows = [["seed", *(title for _, title, _ in columns)]]
+    for i, seed in enumerate(summary["seeds"]):
+        rows.append([str(seed), *(fmt.format(summary[k]["per_seed"][i]) for k, _, fmt in columns)])
+    if len(summary["seeds"]) > 1:
+        rows.append(
+            [
+                "mean ± std",
+                *(
+                    f"{fmt.format(summary[k]['mean'])} ± {fmt.format(summary[k]['std'])}"
+                    if k != "finished"
+                    else f"{summary[k]['mean']:.1f} ± {summary[k]['std']:.1f}"
+                    for k, _, fmt in columns
+                ),
+            ]
+        )
+    widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
+    lines = [head]
+    for k, row in enumerate(rows):
+        lines.append("  ".join(cell.rjust(w) for cell, w in zip(row, widths, strict=True)))
+        if k == 0 or (k == len(rows) - 2 and len(summary["seeds"]) > 1):
+            lines.append("  ".join("-" * w for w in widths))
+    if "physical" in summary:
+        lines.append(format_physical(summary))
+    cache = "cached" if summary["heuristic_cached"] else f"{summary['heuristic_s']:.2f} s"
+    lines.append(
+        f"heuristic: {cache}; wall {summary['total_wall_s']:.2f} s on "
+        f"{summary['jobs']} process{'es' if summary['jobs'] > 1 else ''}"
+    )
+    return "\n".join(lines)
+
+
+PHYSICAL_COLUMNS = (
+    ("goals_per_min", "goals/min", "{:.2f}"),
+    ("throughput_per_nominal_step", "goals/nominal step", "{:.3f}"),
+    ("executed_over_planned", "executed/planned", "{:.3f}"),
+    ("min_clearance_m", "min clearance m", "{:.3f}"),
+    ("contacts", "contacts", "{:.0f}"),
+    ("near_misses", "near misses", "{:.0f}"),
+    ("realtime_factor", "x real time", "{:.1f}"),
+)
+
+
+def format_physical(summary: dict[str, Any]) -> str:
+    """The physical-execution part of the `sjrl run` table (mean ± std over seeds)."""
+    phys = summary["physical"]
+    ex, robot, dist = summary["execution"], summary["robot"], summary["disturbance"]
+    lines = [
+        f"physics: {robot['fidelity']} robots ({robot['preset']}), dispatch {ex['dispatch']}, "
+        f"lead {ex['lead']}, disturbance {dist['level']}"
+    ]
+    for key, title, fmt in PHYSICAL_COLUMNS:
+        value = phys[key]
+        lines.append(f"  {title:>20}: {fmt.format(value['mean'])} ± {fmt.format(value['std'])}")
+    return "\n".join(lines)
 
 
 # Throughput gate ------------------------------------------------------------------------

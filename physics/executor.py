@@ -45,6 +45,7 @@ from sjrl.physics.motion import (
 from sjrl.physics.params import DisturbanceParams, RobotParams
 from sjrl.physics.robot import Fleet, grid_pose, wrap_angle
 from sjrl.physics.safety import SafetyMonitor
+from sjrl.timecourse import DEFAULT_WINDOW, time_course
 from sjrl.world import World
 
 POSE_LOG_DT = 0.1  # s between pose-log samples
@@ -108,9 +109,10 @@ class Executor:
         steps: int = 512,
         seed: int = 0,
         record_path: Path | None = None,
+        window: int = DEFAULT_WINDOW,
     ) -> None:
         self.world, self.plan_step, self.params = world, plan_step, params
-        self.dispatch, self.lead, self.steps = dispatch, lead, steps
+        self.dispatch, self.lead, self.steps, self.window = dispatch, lead, steps, window
         n = world.num_agents
         self.n = n
         self.map = world.map
@@ -134,7 +136,7 @@ class Executor:
         self.clock = np.zeros(n)
         self.release_at = np.zeros(n)
         self.frozen_until = np.zeros(n)
-        self.goals = 0
+        self.goal_times: list[float] = []  # simulated time of every physical goal
         self.adg_wait_s = 0.0
         self.t = 0.0
         self.pose_t: list[float] = []
@@ -313,7 +315,8 @@ class Executor:
             while self.cells_done[robot] < min(passed[robot], len(drive) - 1):
                 k = self.cells_done[robot]
                 self.adg.finish(drive[k])
-                self.goals += int(self.adg.goal[drive[k]])
+                if self.adg.goal[drive[k]]:
+                    self.goal_times.append(self.t)
                 self.adg.start(drive[k + 1])
                 self.node[robot] = drive[k + 1]
                 self.cells_done[robot] += 1
@@ -335,7 +338,8 @@ class Executor:
                 if not self.adg.started[q]:
                     self.adg.start(q)
                 self.adg.finish(q)
-                self.goals += int(self.adg.goal[q] and count_goal)
+                if self.adg.goal[q] and count_goal:
+                    self.goal_times.append(self.t)
         # The nominal heading the plan gives after this action.
         if self.adg.kind[node] == MOVE:
             self.yaw[robot] = self._heading(node)
@@ -436,14 +440,14 @@ class Executor:
 
     # Results ---------------------------------------------------------------------------
     def _figures(self, wall: float, planned: float, incomplete: bool) -> dict[str, Any]:
-        sim = self.t
+        sim, goals = self.t, len(self.goal_times)
         safety = self.safety.summary()
         return {
             "fidelity": self.params.fidelity,
             "dispatch": self.dispatch,
-            "goals": self.goals,
-            "goals_per_min": 60.0 * self.goals / sim if sim else 0.0,
-            "throughput_per_nominal_step": self.goals * self.nominal / sim if sim else 0.0,
+            "goals": goals,
+            "goals_per_min": 60.0 * goals / sim if sim else 0.0,
+            "throughput_per_nominal_step": goals * self.nominal / sim if sim else 0.0,
             "grid_throughput": self.world.throughput,
             "executed_over_planned": sim / planned if planned else 0.0,
             "sim_time_s": sim,
@@ -454,10 +458,26 @@ class Executor:
             "contacts": safety["contacts"],
             "near_misses": safety["near_misses"],
             "obstacle_contacts": safety["obstacle_contacts"],
+            **self._time_course(sim),
             "adg_wait_s": self.adg_wait_s,
             "realtime_factor": sim / wall if wall else 0.0,
             "wall_s": wall,
             "incomplete": incomplete,
+        }
+
+    def _time_course(self, sim: float) -> dict[str, Any]:
+        """Goals per minute in windows of ``window`` nominal timesteps of physical time,
+        the steady state (the second half of the run) and the decay ratio."""
+        bins = max(1, math.ceil(sim / self.nominal))
+        step = np.minimum((np.asarray(self.goal_times) / self.nominal).astype(np.int64), bins - 1)
+        goals = np.bincount(step, minlength=bins)
+        no_stall_check = np.ones(bins, dtype=bool)  # the ADG deadlock check covers stalls
+        course = time_course(goals, no_stall_check, np.zeros(0), self.window)
+        per_min = 60.0 / self.nominal
+        return {
+            "goals_per_min_windows": [w * per_min for w in course.windows],
+            "steady_goals_per_min": course.steady * per_min,
+            "physical_decay_ratio": course.decay,
         }
 
     def save_poses(self, path: Path) -> None:

@@ -45,6 +45,7 @@ from sjrl.episode import Episode
 from sjrl.errors import GuidanceError, UsageError
 from sjrl.guidance import HeuristicTable, resolve
 from sjrl.kinematics import get_model
+from sjrl.timecourse import DEFAULT_WINDOW, time_course, world_record
 
 TRAIN_MAP = "warehouse:rows=2,cols=4"  # scenarios/train_small_warehouse.toml's map
 # (planner, model) pairs of the throughput table, in the order of the issue.
@@ -75,6 +76,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--agents", type=int, default=256, help="agents on the small maps")
     parser.add_argument("--steps", type=int, default=512, help="timesteps per run")
     parser.add_argument("--seeds", type=int, default=8, help="seeds in the throughput suite")
+    parser.add_argument(
+        "--steady-steps", type=_positive_int, default=10_000, help="timesteps per steady run"
+    )
+    parser.add_argument(
+        "--steady-seeds", type=_positive_int, default=4, help="seeds in the steady suite"
+    )
+    parser.add_argument(
+        "--steady-maps", nargs="+", default=list(PAPER_MAPS), metavar="MAP",
+        help="maps of the steady suite: names, files or generators (default: the paper's six)",
+    )  # fmt: skip
     parser.add_argument("--large-agents", type=int, default=1000, help="agents on warehouse_large")
     parser.add_argument("--large-steps", type=int, default=200, help="timesteps on warehouse_large")
     parser.add_argument(
@@ -139,13 +150,17 @@ def find_map(name: str, maps_dir: Path | None) -> grid.Map:
     return grid.load_map(name)
 
 
-def timed_run(map_, model, planner_name, agents, steps, seed=0, guidance="uniform", table=None):
-    """Run one episode; planner and world-step times are measured separately."""
+def timed_run(map_, model, planner_name, agents, steps, seed=0, guidance="uniform", table=None,
+              window=DEFAULT_WINDOW):  # fmt: skip
+    """Run one episode; planner and world-step times are measured separately, and its
+    time course (sjrl.timecourse) is read with ``window``."""
     w = resolve(guidance, map_)
     if table is None:
         table = HeuristicTable(map_, w, rotations=get_model(model).rotates)
     episode = Episode.start(map_, model, agents, seed, planner_name, table, w).run(steps)
     plan_s, step_s = np.array(episode.plan_s), np.array(episode.world_s)
+    goals, moved, last_goal_t = world_record(episode.world)
+    course = time_course(goals, moved, last_goal_t, window)
     return {
         "map": map_.name,
         "model": model,
@@ -161,6 +176,13 @@ def timed_run(map_, model, planner_name, agents, steps, seed=0, guidance="unifor
         "planner_ms_p95": 1e3 * float(np.percentile(plan_s[1:], 95)),
         "world_ms_per_step": 1e3 * step_s.mean(),
         "heuristic_s": table.build_seconds,
+        "first_512": float(goals[:512].mean()),
+        "steady_throughput": course.steady,
+        "decay_ratio": course.decay,
+        "stuck_agents": course.stuck_agents,
+        "verdict": course.verdict,
+        "verdict_t": course.verdict_t,
+        "windows": list(course.windows),
     }
 
 
@@ -217,7 +239,7 @@ def throughput_suite(args) -> list[dict]:
                     tables[rotates] = HeuristicTable(
                         map_, resolve(guidance, map_), rotations=rotates
                     )
-                per_seed = [
+                runs = [
                     timed_run(
                         map_,
                         model,
@@ -227,9 +249,12 @@ def throughput_suite(args) -> list[dict]:
                         seed,
                         guidance,
                         tables[rotates],
-                    )["throughput"]
+                    )  # fmt: skip
                     for seed in range(args.seeds)
                 ]
+                per_seed = [r["throughput"] for r in runs]
+                steady = _mean_std([r["steady_throughput"] for r in runs])
+                verdicts = [r["verdict"] for r in runs]
                 rows.append(
                     {
                         "map": map_.name,
@@ -242,14 +267,75 @@ def throughput_suite(args) -> list[dict]:
                         "mean": float(np.mean(per_seed)),
                         "std": float(np.std(per_seed)),
                         "per_seed": per_seed,
+                        "steady_throughput": steady,
+                        "decay_ratio": _mean_std([r["decay_ratio"] for r in runs]),
+                        "verdicts": verdicts,
                     }
                 )
+                stalls = sum(v != "ok" for v in verdicts)
                 print(
                     f"  {map_.name:18} {guidance:8} {planner:12} {model:9} "
-                    f"{rows[-1]['mean']:6.3f} ± {rows[-1]['std']:.3f}",
+                    f"{rows[-1]['mean']:6.3f} ± {rows[-1]['std']:.3f}  steady "
+                    f"{steady['mean']:6.3f}  {stalls} of {len(runs)} seeds stall",
                     flush=True,
                 )
     return rows
+
+
+PAPER_MAPS = ("warehouse_small", "sortation_small", "Paris_1_256_small", "empty-32-32",
+              "random-32-32-10", "random-32-32-20")  # fmt: skip
+
+
+def steady_suite(args) -> list[dict]:
+    """Every planner on ``--steady-maps`` (the six paper maps) for ``--steady-steps``
+    timesteps over ``--steady-seeds`` seeds: does the throughput hold?"""
+    rows = []
+    for map_name in args.steady_maps:
+        map_ = find_map(map_name, args.maps)
+        tables = {}
+        for planner, model in PAIRS:
+            rotates = get_model(model).rotates
+            if rotates not in tables:
+                tables[rotates] = HeuristicTable(map_, resolve("uniform", map_), rotations=rotates)
+            runs = [
+                timed_run(
+                    map_,
+                    model,
+                    planner,
+                    args.agents,
+                    args.steady_steps,
+                    seed,
+                    table=tables[rotates],
+                )  # fmt: skip
+                for seed in range(args.steady_seeds)
+            ]
+            row = {
+                "case": "steady state",
+                "map": map_.name,
+                "planner": planner,
+                "model": model,
+                "agents": args.agents,
+                "steps": args.steady_steps,
+                "seeds": args.steady_seeds,
+                **{key: _mean_std([r[key] for r in runs]) for key in STEADY_FIGURES},
+                "verdicts": [r["verdict"] for r in runs],
+                "verdict_t": [r["verdict_t"] for r in runs],
+                "windows": [r["windows"] for r in runs],
+            }
+            rows.append(row)
+            print(f"  {map_.name:18} {planner:12} {model:9} first 512 "
+                  f"{row['first_512']['mean']:5.2f}  steady {row['steady_throughput']['mean']:5.2f}"
+                  f"  decay {row['decay_ratio']['mean']:4.2f}  {'/'.join(row['verdicts'])}",
+                  flush=True)  # fmt: skip
+    return rows
+
+
+STEADY_FIGURES = ("first_512", "steady_throughput", "decay_ratio", "stuck_agents",
+                  "planner_ms_per_step")  # fmt: skip
+
+
+def _mean_std(values: list[float]) -> dict[str, float]:
+    return {"mean": float(np.mean(values)), "std": float(np.std(values))}
 
 
 def learning_suite(args) -> list[dict]:
@@ -385,7 +471,15 @@ def physics_suite(args) -> list[dict]:
 def print_rows(suite: str, rows: list[dict]) -> None:
     print(f"\n== {suite} ==")
     for r in rows:
-        if "seconds" in r:
+        if r.get("case") == "steady state":
+            verdicts = "/".join(r["verdicts"])
+            print(
+                f"{r['map']:18} {r['planner']:12} {r['model']:9} first 512 "
+                f"{r['first_512']['mean']:5.2f}  steady {r['steady_throughput']['mean']:5.2f} ± "
+                f"{r['steady_throughput']['std']:4.2f}  decay {r['decay_ratio']['mean']:4.2f}  "
+                f"{r['planner_ms_per_step']['mean']:6.3f} ms/step  {verdicts}"
+            )
+        elif "seconds" in r:
             print(
                 f"{r['case']:44} {r['map']:18} {r['guidance']:8} "
                 f"{r['seconds']:7.3f} s  {r['megabytes']:6.1f} MB"
@@ -424,6 +518,7 @@ SUITES = {
     "speed": speed_suite,
     "large": large_suite,
     "throughput": throughput_suite,
+    "steady": steady_suite,
     "learning": learning_suite,
     "headroom": headroom_suite,
     "physics": physics_suite,

@@ -146,6 +146,32 @@ def _add_overrides(g: argparse._ArgumentGroup) -> None:
         help="parallel processes over seeds ([run] jobs; default 1); results are the same "
         "for any J",
     )
+    _add_time_course(g)
+
+
+def _add_time_course(g: argparse._ActionsContainer, stop: bool = True) -> None:
+    """How a run's time course is read ([run] window, warmup; stop_on_gridlock for grid
+    runs)."""
+    g.add_argument(
+        "--window",
+        type=int,
+        metavar="W",
+        help="timesteps per throughput window and stall verdict ([run] window; default 256)",
+    )
+    g.add_argument(
+        "--warmup",
+        type=int,
+        metavar="T",
+        help="timesteps before the steady state ([run] warmup; default half the run)",
+    )
+    if not stop:
+        return
+    g.add_argument(
+        "--stop-on-gridlock",
+        action="store_const",
+        const=True,
+        help="end a seed at its first gridlock or livelock verdict ([run] stop_on_gridlock)",
+    )
 
 
 def _add_outputs(o: argparse._ArgumentGroup) -> None:
@@ -162,6 +188,11 @@ def _add_outputs(o: argparse._ArgumentGroup) -> None:
         "--poses",
         metavar="PATH.npz",
         help="physics: write the FIRST seed's pose log (t[K], pose[K, N, 3], radius, cell)",
+    )
+    o.add_argument(
+        "--timeline",
+        metavar="PATH.png",
+        help="draw throughput per window against time, one line per seed",
     )
     o.add_argument(
         "--record",
@@ -282,6 +313,7 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--agents", type=int, metavar="N", help="override [agents] count")
     p.add_argument("--steps", type=int, metavar="T", help="override [run] steps")
     _add_seed_flags(p, "e.g. --seeds 0 1 2 ([run] seeds)")
+    _add_time_course(p, stop=False)
     p.add_argument("--jobs", type=int, default=1, help="variants run in parallel processes")
     p.add_argument("--json", metavar="PATH", help="write the comparison as JSON")
     p.add_argument("--png", metavar="PATH.png", help="draw throughput and clearance curves")
@@ -369,6 +401,12 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     _add_seed_flags(p, "e.g. --seeds $(seq 5000 5127), seeds no training used")
     p.add_argument("--json", metavar="PATH", help="write the curves as JSON")
     p.add_argument("--png", metavar="PATH.png", help="draw throughput against agents")
+    p.add_argument(
+        "--timeline",
+        metavar="PATH.png",
+        help="draw throughput per window against time per method, at the scenario's agents",
+    )
+    _add_time_course(p)
     p.add_argument("--heatmaps", metavar="DIR", help="wait heatmap per method (scenario agents)")
     _add_quiet(p, "no progress bar and no table")
     p.set_defaults(func=cmd_eval)
@@ -391,7 +429,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from sjrl import runner
+    from sjrl import gate, runner
 
     scenario = _run_scenario(args)
     # Read everything that can be wrong before spending minutes on a run.
@@ -412,14 +450,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     written = _write_run_outputs(scenario, setup, summary)
     code = EXIT_OK
     if baseline is not None:
-        result = runner.check_baseline(summary, baseline, args.tolerance, args.sigmas)
+        result = gate.check_baseline(summary, baseline, args.tolerance, args.sigmas)
         print(result.line)
         code = EXIT_OK if result.passed else EXIT_GATE
     if args.save_baseline:
-        document = runner.make_baseline(
+        document = gate.make_baseline(
             summary,
-            relative=runner.DEFAULT_RELATIVE if args.tolerance is None else args.tolerance,
-            sigmas=runner.DEFAULT_SIGMAS if args.sigmas is None else args.sigmas,
+            relative=gate.DEFAULT_RELATIVE if args.tolerance is None else args.tolerance,
+            sigmas=gate.DEFAULT_SIGMAS if args.sigmas is None else args.sigmas,
         )
         _write_json(Path(args.save_baseline), document)
         written.append(("baseline", Path(args.save_baseline)))
@@ -440,19 +478,19 @@ def _run_scenario(args: argparse.Namespace):
 
 def _read_baseline(args: argparse.Namespace) -> dict[str, Any] | None:
     """The ``--baseline`` file (None without one), after checking the gate's tolerances."""
-    from sjrl import runner
+    from sjrl import gate
 
     for value, what in ((args.tolerance, "--tolerance"), (args.sigmas, "--sigmas")):
         if value is not None and not value >= 0:
             raise UsageError(f"{what}: must be a non-negative number, got {value}")
     if args.tolerance is not None and args.tolerance >= 1:
         raise UsageError(f"--tolerance: must be below 1 (a fraction), got {args.tolerance}")
-    return runner.read_baseline(args.baseline) if args.baseline else None
+    return gate.read_baseline(args.baseline) if args.baseline else None
 
 
 def _prepare_run(scenario, args: argparse.Namespace, baseline: dict[str, Any] | None):
     """``runner.prepare`` with errors that name the flag which caused them."""
-    from sjrl import runner
+    from sjrl import gate, runner
 
     try:
         with _input_stage():
@@ -464,7 +502,7 @@ def _prepare_run(scenario, args: argparse.Namespace, baseline: dict[str, Any] | 
             raise UsageError(f"{flag}: {err.reason}") from None
         raise
     if baseline is not None:
-        reason = runner.baseline_mismatch(runner.describe(scenario, setup), baseline)
+        reason = gate.baseline_mismatch(runner.describe(scenario, setup), baseline)
         if reason is not None:
             raise UsageError(f"--baseline {args.baseline}: {reason}")
     if scenario.execution.mode != "physics" and (scenario.output.poses or scenario.output.record):
@@ -491,6 +529,15 @@ def _write_run_outputs(scenario, setup, summary: dict[str, Any]) -> list[tuple[s
         path = wait_heatmap(setup.map, first["wait_count"], out.heatmap, model=scenario.model,
                             planner=scenario.planner.name)  # fmt: skip
         written.append(("heatmap", path))
+    if out.timeline is not None:
+        from sjrl.timecourse import plot_timeline
+
+        per_seed = summary["time_course"]["windows"]["per_seed"]
+        series = {f"seed {s}": w for s, w in zip(summary["seeds"], per_seed, strict=True)}
+        title = (f"{summary['scenario']}: {summary['model']} + {summary['planner']}, "
+                 f"{summary['agents']} agents")  # fmt: skip
+        path = plot_timeline(series, summary["time_course"]["window"], title, out.timeline)
+        written.append(("timeline", path))
     # The executor wrote these while it ran.
     written += [(what, getattr(out, what)) for what in ("poses", "record") if getattr(out, what)]
     return written
@@ -503,8 +550,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise UsageError(f"--jobs: must be a positive integer, got {args.jobs}")
     scenario = load_scenario(args.scenario).with_overrides(
-        agents=args.agents, steps=args.steps, seeds=_seeds(args)
-    )
+        agents=args.agents, steps=args.steps, seeds=_seeds(args), window=args.window,
+        warmup=args.warmup,
+    )  # fmt: skip
     pairs = tuple(compare.parse_pair(text) for text in args.pairs)
     sweep = compare.variants(scenario, pairs, tuple(args.modes), tuple(args.levels))
     for path in (args.json, args.png):
@@ -563,7 +611,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from sjrl import evaluate
     from sjrl.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario).with_overrides(steps=args.steps, seeds=_seeds(args))
+    scenario = load_scenario(args.scenario).with_overrides(
+        steps=args.steps, seeds=_seeds(args), window=args.window, warmup=args.warmup,
+        stop_on_gridlock=args.stop_on_gridlock,
+    )  # fmt: skip
     if args.graph is not None:
         try:
             scenario = evaluate.under_graph(scenario.with_overrides(guidance=args.graph))
@@ -583,7 +634,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
             scenario, tuple(args.methods) if args.methods else None, Path(args.checkpoints),
             explicit,
         )  # fmt: skip
-    for path in (args.json, args.png):
+    for path in (args.json, args.png, args.timeline):
         if path is not None:
             _check_writable(Path(path))
     with _input_stage():
@@ -602,6 +653,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         _write_json(Path(args.json), document)
     if args.png:
         evaluate.plot(document, args.png)
+    if args.timeline:
+        evaluate.plot_timelines(document, scenario.agents.count, args.timeline)
     return EXIT_OK
 
 

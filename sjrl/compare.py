@@ -26,6 +26,8 @@ DEFAULT_LEVELS = ("none", "delay10", "delay30")
 # The figures of each variant, in table order: (summary key, column title, format).
 COLUMNS = (
     ("grid_throughput", "grid thr", "{:.3f}"),
+    ("grid_steady_throughput", "grid steady", "{:.3f}"),
+    ("steady_goals_per_min", "steady goals/min", "{:.1f}"),
     ("throughput_per_nominal_step", "phys thr", "{:.3f}"),
     ("goals_per_min", "goals/min", "{:.1f}"),
     ("executed_over_planned", "exec/plan", "{:.3f}"),
@@ -97,6 +99,8 @@ def _run_variant(scenario: Scenario) -> dict[str, Any]:
         "level": scenario.disturbance.level,
         "physical": summary["physical"],
         "grid_throughput": summary["throughput"],
+        "grid_steady_throughput": summary["steady_throughput"],
+        "grid_time_course": summary["time_course"],
     }
 
 
@@ -118,18 +122,19 @@ def run_compare(
 
 
 def _mean(variant: dict[str, Any], key: str) -> float:
-    value = variant["physical"][key]
+    value = variant["physical"][key] if key in variant["physical"] else variant[key]
     return float(value["mean"]) if isinstance(value, dict) else float(value)
 
 
 def format_table(document: dict[str, Any]) -> str:
     """One row per variant: mean figures over seeds."""
-    head = ["model", "planner", "dispatch", "level", *(title for _, title, _ in COLUMNS)]
+    head = ["model", "planner", "dispatch", "level", *(title for _, title, _ in COLUMNS),
+            "grid verdict"]  # fmt: skip
     rows = [head]
     for v in document["variants"]:
         cells = [v["model"], v["planner"], v["dispatch"], v["level"]]
         cells += [fmt.format(_mean(v, key)) for key, _, fmt in COLUMNS]
-        rows.append(cells)
+        rows.append([*cells, v["grid_time_course"]["verdict"]])
     widths = [max(len(r[c]) for r in rows) for c in range(len(head))]
     lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))

@@ -22,8 +22,9 @@ from sjrl.world import World
 
 # ``propose(episode)``: this timestep's proposals (None: the planner's own choice).
 Propose = Callable[["Episode"], np.ndarray | None]
-# ``after(episode, arrived)``: called after each timestep with the agents that finished a goal.
-After = Callable[["Episode", np.ndarray], None]
+# ``after(episode, arrived)``: called after each timestep with the agents that finished a
+# goal; a true result ends the run there.
+After = Callable[["Episode", np.ndarray], bool | None]
 
 
 class Episode:
@@ -65,11 +66,11 @@ class Episode:
 
     def run(self, steps: int, propose: Propose | None = None, after: After | None = None):
         """Run ``steps`` timesteps; returns the episode. ``propose`` gives each timestep's
-        proposals, ``after`` sees each timestep's result."""
+        proposals, ``after`` sees each timestep's result and may end the run early."""
         for _ in range(steps):
             arrived = self.step(None if propose is None else propose(self))
-            if after is not None:
-                after(self, arrived)
+            if after is not None and after(self, arrived):
+                break
         return self
 
     @property

@@ -30,6 +30,9 @@ from sjrl.registry import EVAL_METHODS, LEARNED_PLANNERS
 from sjrl.scenario import Scenario
 
 DEFAULT_AGENTS = tuple(range(32, 321, 32))  # the paper's 32..320 in steps of 32
+# The run-summary figures of every point of a curve (mean, std and per seed each).
+POINT_FIGURES = ("throughput", "steady_throughput", "decay_ratio", "stuck_agents", "mpd",
+                 "wait_fraction", "planner_ms_per_step")  # fmt: skip
 
 
 def find_checkpoints(folder: Path, scenario: Scenario) -> dict[str, Path]:
@@ -93,12 +96,13 @@ def run_eval(
         for n in counts:
             summary = run_scenario(variant(scenario, method, n, checkpoint), jobs=1,
                                    progress=progress)  # fmt: skip
+            course = summary["time_course"]
             point = {
                 "agents": n,
-                "throughput": summary["throughput"],
-                "mpd": summary["mpd"],
-                "wait_fraction": summary["wait_fraction"],
-                "planner_ms_per_step": summary["planner_ms_per_step"],
+                **{key: summary[key] for key in POINT_FIGURES},
+                "windows": course["windows"]["mean"],
+                "verdicts": course["verdicts"],
+                "verdict": course["verdict"],
             }
             curves[method].append(point)
             if heatmap_dir is not None and n == scenario.agents.count:
@@ -123,6 +127,7 @@ def run_eval(
         "model": scenario.model,
         "steps": scenario.run.steps,
         "seeds": list(scenario.run.seeds),
+        "window": scenario.run.window,
         "checkpoints": {m: None if c is None else str(c) for m, c in methods.items()},
         # None: each method on its checkpoint's graph (NORL on the scenario's guidance).
         "graph": None if scenario.planner.checkpoint_graph else str(scenario.planner.guidance),
@@ -140,18 +145,24 @@ def paired_gain(values: Sequence[float], base: Sequence[float]) -> dict[str, flo
 
 
 def format_table(document: dict[str, Any]) -> str:
+    """Throughput and steady-state throughput per method and agent count (mean ± std),
+    the verdict where a seed stalls, MPD, and the paired gains over NORL."""
     methods = list(document["curves"])
     counts = [p["agents"] for p in document["curves"][methods[0]]] if methods else []
-    rows = [["agents", *methods]]
-    for i, n in enumerate(counts):
-        cells = [str(n)]
-        for m in methods:
-            t = document["curves"][m][i]["throughput"]
-            cells.append(f"{t['mean']:.3f} ± {t['std']:.3f}")
-        rows.append(cells)
-    widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
-    lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
+    lines = []
+    for key, what in (("throughput", "throughput"), ("steady_throughput", "steady state")):
+        rows = [[f"agents ({what})", *methods]]
+        for i, n in enumerate(counts):
+            cells = [str(n)]
+            for m in methods:
+                point = document["curves"][m][i]
+                stall = "" if point["verdict"] == "ok" else f" {point['verdict']}"
+                cells.append(f"{point[key]['mean']:.3f} ± {point[key]['std']:.3f}{stall}")
+            rows.append(cells)
+        widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
+        table = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+        table.insert(1, "  ".join("-" * w for w in widths))
+        lines += table
     if document.get("graph") is not None:
         lines.insert(0, f"every method under the graph {document['graph']}")
     mpd = ", ".join(
@@ -169,6 +180,23 @@ def format_table(document: dict[str, Any]) -> str:
             )
             lines.append(f"  {n} agents: {cells}")
     return "\n".join(lines)
+
+
+def plot_timelines(document: dict[str, Any], agents: int, path: str | Path) -> Path:
+    """Throughput per window against time at ``agents`` agents (mean over seeds), one line
+    per method (PNG); at the largest count evaluated when ``agents`` was not."""
+    from sjrl.timecourse import plot_timeline
+
+    counts = [p["agents"] for points in document["curves"].values() for p in points]
+    agents = agents if agents in counts else max(counts)
+    series = {
+        m.upper(): p["windows"]
+        for m, points in document["curves"].items()
+        for p in points
+        if p["agents"] == agents
+    }
+    title = f"{document['scenario']}: {document['model']}, {agents} agents (mean over seeds)"
+    return plot_timeline(series, document["window"], title, path)
 
 
 def plot(document: dict[str, Any], path: str | Path) -> Path:

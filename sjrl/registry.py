@@ -40,6 +40,9 @@ REWARDS = ("shared", "own")
 # `sjrl eval`'s methods: NORL (causal_pibt without a checkpoint) and the learned planners.
 EVAL_METHODS = ("norl", *LEARNED_PLANNERS)
 
+# A run's stall verdict (sjrl.timecourse), from good to worst.
+VERDICTS = ("ok", "livelock", "gridlock")
+
 GUIDANCE_NAMED = ("uniform", "expert")
 EXECUTION_MODES = ("grid", "physics")
 DISPATCH_MODES = ("adg", "timed")
@@ -80,5 +83,6 @@ __all__ = [
     "ROBOT_NUMBERS",
     "ROBOT_PRESETS",
     "SHIELDS",
+    "VERDICTS",
     "default_planner",
 ]

@@ -4,8 +4,8 @@
 is where input problems surface); :func:`run_seed` runs one seed; :func:`run_scenario`
 runs every seed (in parallel processes when ``jobs > 1``) and returns the summary that
 ``sjrl run --json`` writes (fields documented in docs/cli.md), :func:`format_summary` the
-table ``sjrl run`` prints. The throughput gate (:func:`make_baseline`,
-:func:`check_baseline`) compares a summary with a stored one.
+table ``sjrl run`` prints. The throughput gate that compares a summary with a stored one
+is sjrl.gate.
 """
 
 from __future__ import annotations
@@ -23,20 +23,24 @@ import numpy as np
 
 import sjrl
 from sjrl.episode import Episode
-from sjrl.errors import BaselineError, CheckpointError, GuidanceError
+from sjrl.errors import CheckpointError, GuidanceError
 from sjrl.grid import Map, load_map
 from sjrl.guidance import HeuristicTable, cost_digest, resolve
 from sjrl.kinematics import get_model
 from sjrl.metrics import mean_pairwise_distance, seed_stats
 from sjrl.pool import map_units
-from sjrl.registry import GUIDANCE_NAMED
+from sjrl.registry import GUIDANCE_NAMED, VERDICTS
 from sjrl.scenario import Scenario, check_agents_fit
+from sjrl.timecourse import StallWatch, TimeCourse, time_course, world_record
 
 CACHE_ENV = "SJRL_CACHE_DIR"
 """Environment variable naming the heuristic cache folder; empty disables the cache."""
 
 # Per-seed figures that the summary reports as {mean, std, per_seed}, in table order.
-SEED_FIGURES = ("throughput", "finished", "planner_ms_per_step", "wait_fraction", "mpd", "wall_s")
+SEED_FIGURES = (
+    "throughput", "steady_throughput", "decay_ratio", "stuck_agents", "finished",
+    "planner_ms_per_step", "wait_fraction", "mpd", "wall_s",
+)  # fmt: skip
 
 
 def cache_dir() -> Path | None:
@@ -157,8 +161,11 @@ def run_seed(
     ``plan()``), ``planner_ms_max`` (slowest step), ``heuristic_s`` (seconds spent
     computing heuristic tables for this seed: construction when this call built the table,
     plus goals computed on demand during the run), ``heuristic_cached``, ``wall_s`` (the
-    whole call), ``wait_fraction``, ``mpd`` and ``wait_count`` (``[V]`` list); with
-    ``keep_trace`` also ``trace``, the lmapf-trace/1 document.
+    whole call), ``wait_fraction``, ``mpd``, ``wait_count`` (``[V]`` list), the time
+    course (sjrl.timecourse: ``steady_throughput``, ``decay_ratio``, ``stuck_agents``,
+    ``verdict``, ``verdict_t`` and ``windows``) and ``stopped_at`` (the timestep at which
+    ``[run] stop_on_gridlock`` ended the seed, else None); with ``keep_trace`` also
+    ``trace``, the lmapf-trace/1 document.
     """
     start = time.perf_counter()
     if setup is None:
@@ -167,7 +174,7 @@ def run_seed(
     else:
         heuristic_before, cached = setup.heuristic.build_seconds, True
     episode = _episode(scenario, setup.map, setup.heuristic, setup.guidance, setup.policy, seed)
-    world = episode.world
+    world, run = episode.world, scenario.run
 
     def plan_step() -> np.ndarray:
         """Plan and commit one timestep; the agents that finished a goal."""
@@ -190,12 +197,13 @@ def run_seed(
             dispatch=execution.dispatch,
             lead=execution.lead,
             steps=scenario.run.steps,
+            window=scenario.run.window,
             seed=seed,
             poses_path=scenario.output.poses if keep_trace else None,
             record_path=scenario.output.record if keep_trace else None,
         )
     else:
-        episode.run(scenario.run.steps, after=None if on_step is None else lambda *_: on_step())
+        episode.run(scenario.run.steps, after=_after_step(scenario.run, on_step))
     step_s = np.array(episode.plan_s)
     positions, _ = world.history
     result: dict[str, Any] = {
@@ -209,6 +217,8 @@ def run_seed(
         "wait_fraction": world.wait_fraction(),
         "mpd": mean_pairwise_distance(setup.map.cells[positions]),
         "wait_count": world.wait_count.tolist(),
+        **_course_figures(time_course(*world_record(world), run.window, run.warmup_steps)),
+        "stopped_at": world.t if world.t < run.steps else None,
     }
     if physical is not None:
         result["physical"] = physical
@@ -216,6 +226,32 @@ def run_seed(
         result["trace"] = world.to_trace()
     result["wall_s"] = time.perf_counter() - start
     return result
+
+
+def _after_step(run, on_step: Callable[[], None] | None):
+    """The episode's ``after`` hook: the progress bar, and with ``stop_on_gridlock`` the
+    stall watch that ends the seed at its first verdict."""
+    watch = StallWatch(run.window) if run.stop_on_gridlock else None
+
+    def after(episode: Episode, arrived: np.ndarray) -> bool:
+        if on_step is not None:
+            on_step()
+        world = episode.world
+        return watch is not None and watch.update(world.just_moved, int(arrived.sum())) is not None
+
+    return after
+
+
+def _course_figures(course: TimeCourse) -> dict[str, Any]:
+    """A time course as per-seed figures of a run result."""
+    return {
+        "steady_throughput": course.steady,
+        "decay_ratio": course.decay,
+        "stuck_agents": course.stuck_agents,
+        "verdict": course.verdict,
+        "verdict_t": course.verdict_t,
+        "windows": list(course.windows),
+    }
 
 
 def _run_seed_job(scenario: Scenario, seed_and_keep: tuple[int, bool]) -> dict[str, Any]:
@@ -310,6 +346,8 @@ def describe(scenario: Scenario, setup: Setup) -> dict[str, Any]:
         "agents": scenario.agents.count,
         "steps": scenario.run.steps,
         "seeds": list(scenario.run.seeds),
+        "window": scenario.run.window,
+        "warmup": scenario.run.warmup_steps,
     }
 
 
@@ -324,20 +362,41 @@ def _summarize(
     summary["heuristic_s"] = setup.heuristic_s + sum(r["heuristic_s"] for r in results)
     summary["heuristic_cached"] = setup.heuristic_cached
     summary["heuristic_mode"] = "all-goals" if setup.heuristic.all_goals else "on-demand"
+    summary["time_course"] = _course_summary(scenario, results)
     if "physical" in results[0]:
         summary["execution"] = scenario.to_dict()["execution"]
         summary["robot"] = scenario.to_dict()["robot"]
         summary["disturbance"] = scenario.to_dict()["disturbance"]
         physical = [r["physical"] for r in results]
-        summary["physical"] = {
-            key: (
-                seed_stats([p[key] for p in physical])
-                if isinstance(value, int | float) and not isinstance(value, bool)
-                else value
-            )
-            for key, value in physical[0].items()
-        }
+        summary["physical"] = {key: _over_seeds([p[key] for p in physical]) for key in physical[0]}
     return summary
+
+
+def _over_seeds(values: list[Any]) -> Any:
+    """Per-seed values of a physical figure over seeds: numbers as mean/std/per_seed,
+    lists (windows) as their mean per index and per seed, anything else the first seed's."""
+    first = values[0]
+    if isinstance(first, int | float) and not isinstance(first, bool):
+        return seed_stats(values)
+    if isinstance(first, list):
+        longest = max(len(v) for v in values)
+        mean = [float(np.mean([v[k] for v in values if k < len(v)])) for k in range(longest)]
+        return {"mean": mean, "per_seed": values}
+    return first
+
+
+def _course_summary(scenario: Scenario, results: list[dict[str, Any]]) -> dict[str, Any]:
+    """The time course over seeds: windows (mean and per seed), the worst verdict, and per
+    seed the verdicts, their first timesteps and where a seed was stopped."""
+    verdicts = [r["verdict"] for r in results]
+    return {
+        "window": scenario.run.window,
+        "windows": _over_seeds([r["windows"] for r in results]),
+        "verdict": max(verdicts, key=VERDICTS.index),
+        "verdicts": verdicts,
+        "verdict_t": [r["verdict_t"] for r in results],
+        "stopped_at": [r["stopped_at"] for r in results],
+    }
 
 
 def summary_json(summary: dict[str, Any]) -> dict[str, Any]:
@@ -358,14 +417,18 @@ def format_summary(summary: dict[str, Any]) -> str:
     )
     columns = [
         ("throughput", "throughput", "{:.4f}"),
+        ("steady_throughput", "steady", "{:.4f}"),
+        ("decay_ratio", "decay", "{:.2f}"),
         ("finished", "finished", "{:.0f}"),
         ("planner_ms_per_step", "planner ms/step", "{:.3f}"),
         ("wait_fraction", "wait frac", "{:.4f}"),
         ("mpd", "MPD", "{:.2f}"),
     ]
-    rows = [["seed", *(title for _, title, _ in columns)]]
+    course = summary["time_course"]
+    rows = [["seed", *(title for _, title, _ in columns), "verdict"]]
     for i, seed in enumerate(summary["seeds"]):
-        rows.append([str(seed), *(fmt.format(summary[k]["per_seed"][i]) for k, _, fmt in columns)])
+        cells = [fmt.format(summary[k]["per_seed"][i]) for k, _, fmt in columns]
+        rows.append([str(seed), *cells, _verdict_text(course, i)])
     if len(summary["seeds"]) > 1:
         rows.append(
             [
@@ -376,6 +439,7 @@ def format_summary(summary: dict[str, Any]) -> str:
                     else f"{summary[k]['mean']:.1f} ± {summary[k]['std']:.1f}"
                     for k, _, fmt in columns
                 ),
+                course["verdict"],
             ]
         )
     widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
@@ -384,6 +448,8 @@ def format_summary(summary: dict[str, Any]) -> str:
         lines.append("  ".join(cell.rjust(w) for cell, w in zip(row, widths, strict=True)))
         if k == 0 or (k == len(rows) - 2 and len(summary["seeds"]) > 1):
             lines.append("  ".join("-" * w for w in widths))
+    windows = " ".join(f"{w:.2f}" for w in course["windows"]["mean"])
+    lines.append(f"throughput per {course['window']} timesteps (mean over seeds): {windows}")
     if "physical" in summary:
         lines.append(format_physical(summary))
     cache = "cached" if summary["heuristic_cached"] else f"{summary['heuristic_s']:.2f} s"
@@ -394,8 +460,17 @@ def format_summary(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _verdict_text(course: dict[str, Any], seed: int) -> str:
+    """``ok``, or ``gridlock at 301`` (``, stopped`` where --stop-on-gridlock ended it)."""
+    verdict, t = course["verdicts"][seed], course["verdict_t"][seed]
+    stopped = ", stopped" if course["stopped_at"][seed] is not None else ""
+    return verdict if t is None else f"{verdict} at {t}{stopped}"
+
+
 PHYSICAL_COLUMNS = (
     ("goals_per_min", "goals/min", "{:.2f}"),
+    ("steady_goals_per_min", "steady goals/min", "{:.2f}"),
+    ("physical_decay_ratio", "decay", "{:.2f}"),
     ("throughput_per_nominal_step", "goals/nominal step", "{:.3f}"),
     ("executed_over_planned", "executed/planned", "{:.3f}"),
     ("min_clearance_m", "min clearance m", "{:.3f}"),
@@ -416,147 +491,7 @@ def format_physical(summary: dict[str, Any]) -> str:
     for key, title, fmt in PHYSICAL_COLUMNS:
         value = phys[key]
         lines.append(f"  {title:>20}: {fmt.format(value['mean'])} ± {fmt.format(value['std'])}")
+    windows = " ".join(f"{w:.1f}" for w in phys["goals_per_min_windows"]["mean"])
+    window = summary["time_course"]["window"]
+    lines.append(f"  goals/min per {window} nominal timesteps of physical time: {windows}")
     return "\n".join(lines)
-
-
-# Throughput gate ------------------------------------------------------------------------
-
-DEFAULT_RELATIVE = 0.05
-DEFAULT_SIGMAS = 3.0
-BASELINE_FORMAT = "sjrl-baseline/1"
-
-# What must agree between a run and its baseline for the comparison to mean anything.
-# Map and guidance are compared by content, so that moving a file changes nothing.
-BASELINE_KEYS = ("map_digest", "model", "planner", "guidance_digest", "agents", "steps", "seeds")
-
-
-def make_baseline(
-    summary: dict[str, Any], relative: float = DEFAULT_RELATIVE, sigmas: float = DEFAULT_SIGMAS
-) -> dict[str, Any]:
-    """The baseline document for a run summary, with its gate tolerance."""
-    _check_tolerance(relative, sigmas, "tolerance")
-    return {
-        "format": BASELINE_FORMAT,
-        "sjrl_version": summary["sjrl_version"],
-        "scenario": summary["scenario"],
-        "map": summary["map"],
-        "map_digest": summary["map_digest"],
-        "model": summary["model"],
-        "planner": summary["planner"],
-        "guidance": summary["guidance"],
-        "guidance_digest": summary["guidance_digest"],
-        "agents": summary["agents"],
-        "steps": summary["steps"],
-        "seeds": list(summary["seeds"]),
-        "throughput": dict(summary["throughput"]),
-        "tolerance": {"relative": float(relative), "sigmas": float(sigmas)},
-    }
-
-
-def read_baseline(path: str | Path) -> dict[str, Any]:
-    """Read a baseline file; BaselineError naming the file if it is not one."""
-    import json
-
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise BaselineError(f"baseline file not found: {path}") from None
-    except OSError as err:
-        raise BaselineError(f"{path}: cannot read baseline ({err.strerror})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise BaselineError(f"{path}: not a JSON baseline file ({err})") from None
-    try:
-        if data["format"] != BASELINE_FORMAT:
-            raise BaselineError(f"{path}: format {data['format']!r}, expected {BASELINE_FORMAT!r}")
-        for key in BASELINE_KEYS:
-            data[key]  # noqa: B018 - presence check
-        mean = float(data["throughput"]["mean"])
-        std = float(data["throughput"]["std"])
-        relative = float(data["tolerance"]["relative"])
-        sigmas = float(data["tolerance"]["sigmas"])
-    except (KeyError, TypeError, ValueError) as err:
-        if isinstance(err, BaselineError):
-            raise
-        raise BaselineError(f"{path}: not a baseline file (missing or bad {err})") from None
-    if not (np.isfinite(mean) and np.isfinite(std) and std >= 0):
-        raise BaselineError(f"{path}: throughput mean/std must be finite, std >= 0")
-    _check_tolerance(relative, sigmas, f"{path}: tolerance")
-    return data
-
-
-def _check_tolerance(relative: float, sigmas: float, where: str) -> None:
-    if not (np.isfinite(relative) and 0 <= relative < 1):
-        raise BaselineError(f"{where}: relative tolerance must be in [0, 1), got {relative}")
-    if not (np.isfinite(sigmas) and sigmas >= 0):
-        raise BaselineError(f"{where}: sigmas must be a non-negative number, got {sigmas}")
-
-
-def baseline_mismatch(summary: dict[str, Any], baseline: dict[str, Any]) -> str | None:
-    """Why a run cannot be compared with a baseline (a one-line reason), or None."""
-    differ = []
-    for key in BASELINE_KEYS:
-        ours, theirs = summary[key], baseline[key]
-        if key == "seeds":
-            ours, theirs = list(ours), list(theirs)
-        if ours != theirs:
-            if key == "map_digest":
-                differ.append(f"map {summary['map']} vs {baseline.get('map', '?')} (other cells)")
-            elif key == "guidance_digest":
-                differ.append(
-                    f"guidance {summary['guidance']} vs {baseline.get('guidance', '?')} "
-                    "(other edge costs)"
-                )
-            else:
-                differ.append(f"{key} {ours} vs {theirs}")
-    if not differ:
-        return None
-    return "run and baseline differ in configuration: " + "; ".join(differ)
-
-
-@dataclass(frozen=True)
-class GateResult:
-    """The outcome of the throughput gate; ``line`` is the one-line PASS/FAIL report."""
-
-    passed: bool
-    mean: float
-    baseline_mean: float
-    threshold: float
-    line: str
-
-
-def check_baseline(
-    summary: dict[str, Any],
-    baseline: dict[str, Any],
-    relative: float | None = None,
-    sigmas: float | None = None,
-) -> GateResult:
-    """Compare a run's mean throughput with a baseline's (same configuration assumed).
-
-    The run fails when its mean throughput falls below the baseline mean by more than
-    the relative tolerance AND by more than ``sigmas`` baseline standard deviations over
-    seeds: ``mean < baseline_mean - max(relative * baseline_mean, sigmas * baseline_std)``.
-    Both must be exceeded so that neither seed-to-seed noise (large std) nor a tiny
-    relative wobble on a very stable run trips the gate; with one seed (std 0) the
-    relative tolerance alone decides. ``relative`` and ``sigmas`` override the stored
-    tolerance.
-    """
-    tol = baseline["tolerance"]
-    relative = float(tol["relative"] if relative is None else relative)
-    sigmas = float(tol["sigmas"] if sigmas is None else sigmas)
-    _check_tolerance(relative, sigmas, "tolerance")
-    base_mean = float(baseline["throughput"]["mean"])
-    base_std = float(baseline["throughput"]["std"])
-    mean = float(summary["throughput"]["mean"])
-    allowed = max(relative * base_mean, sigmas * base_std)
-    threshold = base_mean - allowed
-    # A hair of slack so that float round-off of an identical run never fails.
-    passed = mean >= threshold - 1e-9
-    change = (mean - base_mean) / base_mean * 100 if base_mean else 0.0
-    line = (
-        f"{'PASS' if passed else 'FAIL'}: throughput {mean:.4f} vs baseline {base_mean:.4f} "
-        f"({change:+.2f}%); fails below {threshold:.4f} "
-        f"(drop must exceed both {relative:.1%} = {relative * base_mean:.4f} "
-        f"and {sigmas:g} std = {sigmas * base_std:.4f})"
-    )
-    return GateResult(passed, mean, base_mean, threshold, line)

@@ -41,6 +41,7 @@ from sjrl.registry import (
     SHIELDS,
     default_planner,
 )
+from sjrl.timecourse import DEFAULT_WINDOW
 
 DEFAULT_STEPS = 512
 DEFAULT_LEAD = 10
@@ -302,16 +303,42 @@ class PlannerSpec:
 
 @dataclass(frozen=True)
 class RunSpec:
-    """How long to run, with which seeds (one run per seed), on how many processes."""
+    """How long to run, with which seeds (one run per seed), on how many processes, and
+    how its time course is read (sjrl.timecourse): ``window`` timesteps per throughput
+    window and stall verdict, ``warmup`` timesteps before the steady state (None: the
+    first half of the run), and whether a seed ends at its first stall verdict."""
 
     steps: int = DEFAULT_STEPS
     seeds: tuple[int, ...] = _reads(lambda value, *_: _seeds(value), (0,))
     jobs: int = 1
+    window: int = DEFAULT_WINDOW
+    warmup: int | None = None
+    stop_on_gridlock: bool = False
 
     def __post_init__(self) -> None:
         _positive_int(self.steps, "run", "steps")
         object.__setattr__(self, "seeds", _seeds(self.seeds))
         _positive_int(self.jobs, "run", "jobs")
+        _positive_int(self.window, "run", "window")
+        if self.warmup is not None:
+            if isinstance(self.warmup, bool) or not isinstance(self.warmup, int) or self.warmup < 0:
+                raise ScenarioError(f"must be a non-negative integer, got {_show(self.warmup)}",
+                                    table="run", key="warmup")  # fmt: skip
+            if self.warmup >= self.steps:
+                raise ScenarioError(
+                    f"must be below [run] steps ({self.steps}) to leave a steady state, "
+                    f"got {self.warmup}",
+                    table="run",
+                    key="warmup",
+                )
+        if not isinstance(self.stop_on_gridlock, bool):
+            raise ScenarioError(f"must be true or false, got {_show(self.stop_on_gridlock)}",
+                                table="run", key="stop_on_gridlock")  # fmt: skip
+
+    @property
+    def warmup_steps(self) -> int:
+        """The warm-up in timesteps: ``warmup``, or half the run."""
+        return self.steps // 2 if self.warmup is None else self.warmup
 
 
 @dataclass(frozen=True)
@@ -466,6 +493,7 @@ class OutputSpec:
     heatmap: Path | None = _reads(_optional_path)
     poses: Path | None = _reads(_optional_path)  # physics: pose log .npz
     record: Path | None = _reads(_optional_path)  # physics: rerun recording .rrd
+    timeline: Path | None = _reads(_optional_path)  # throughput per window, every seed (PNG)
 
     def __post_init__(self) -> None:
         for key in (f.name for f in fields(self)):
@@ -507,6 +535,12 @@ class Scenario:
             # Settings that only make sense together fail when the scenario is read.
             self.robot.params()
             self.disturbance.params()
+            if self.run.stop_on_gridlock:
+                raise ScenarioError(
+                    "ends grid runs only; a physical run stops by its ADG deadlock check",
+                    table="run",
+                    key="stop_on_gridlock",
+                )
 
     def with_overrides(self, **flags: Any) -> Scenario:
         """A copy with command-line flags applied; a flag of None keeps the scenario's value.
@@ -535,7 +569,7 @@ class Scenario:
             if flag == "model" and err.table == "planner":
                 hint = f"; pass --planner {default_planner(flags['model'])} too"
             raise ScenarioError(
-                err.reason + hint, table=err.table, key=err.key, where=f"--{flag}"
+                err.reason + hint, table=err.table, key=err.key, where=f"--{flag.replace('_', '-')}"
             ) from None
 
     def _apply(self, flags: dict[str, Any]) -> Scenario:
@@ -622,6 +656,9 @@ FLAG_KEYS: dict[str, tuple[str, str]] = {
     "steps": ("run", "steps"),
     "seeds": ("run", "seeds"),
     "jobs": ("run", "jobs"),
+    "window": ("run", "window"),
+    "warmup": ("run", "warmup"),
+    "stop_on_gridlock": ("run", "stop_on_gridlock"),
     **{key: ("output", key) for key in TABLES["output"]},
 }
 

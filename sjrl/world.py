@@ -68,6 +68,7 @@ class World:
         self.finished = 0
         self.finished_per_agent = np.zeros(n, dtype=np.int64)
         self.just_finished = np.zeros(n, dtype=bool)  # agents that finished a goal at t
+        self.just_moved = False  # whether any agent changed vertex or orientation at t
         self.wait_count = np.zeros(V, dtype=np.int64)
         self.occupancy = np.zeros(V, dtype=np.int64)
         np.add.at(self.occupancy, self.pos, 1)
@@ -115,6 +116,7 @@ class World:
         v1, o1 = self.next_states(actions)
         waited = (v1 == self.pos) & (o1 == self.ori)
         np.add.at(self.wait_count, self.pos[waited], 1)
+        self.just_moved = not waited.all()
         self.pos, self.ori = v1, o1
         self.t += 1
         np.add.at(self.occupancy, self.pos, 1)

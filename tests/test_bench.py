@@ -119,3 +119,19 @@ def test_headroom_suite_refuses_checkpoints_without_a_graph(tmp_path, capsys):
         args = ["bench", "--suite", "headroom", "--headroom-guidance", graph, "--cpu", "-1"]
         assert cli.main(args) == 2
         assert message in capsys.readouterr().err
+
+
+def test_steady_suite_reports_the_time_course_of_every_planner(tmp_path, capsys):
+    out = tmp_path / "s.json"
+    code = cli.main(["bench", "--suite", "steady", "--steady-maps", "empty:12x12",
+                     "--steady-steps", "300", "--steady-seeds", "2", "--agents", "20",
+                     "--cpu", "-1", "--json", str(out), "-q"])  # fmt: skip
+    assert code == 0 and capsys.readouterr().out == ""  # -q: the figures go to --json
+    rows = json.loads(out.read_text())["steady"]
+    assert [(r["planner"], r["model"]) for r in rows] == [(p, m) for p, m in bench.PAIRS]
+    for r in rows:
+        assert r["steps"] == 300 and len(r["verdicts"]) == 2 and len(r["windows"]) == 2
+        assert 0 <= r["decay_ratio"]["mean"] <= 1 and r["planner_ms_per_step"]["mean"] > 0
+        assert r["first_512"]["mean"] >= 0 and set(r["verdicts"]) <= {"ok", "livelock", "gridlock"}
+    causal = rows[0]
+    assert causal["steady_throughput"]["mean"] > 0 and causal["verdicts"] == ["ok", "ok"]

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from conftest import assert_one_line_error, run_cli
 
-from sjrl import cli, runner
+from sjrl import cli, gate, runner
 from sjrl.scenario import load_scenario
 from sjrl.trace import read_trace, write_trace
 
@@ -297,17 +297,24 @@ def test_baseline_save_pass_fail_and_mismatch(capsys, tiny, tmp_path):
     for key in ("scenario", "map", "model", "planner", "agents", "steps", "seeds"):
         assert key in doc
     assert doc["tolerance"] == {"relative": 0.05, "sigmas": 3.0}
-    assert set(doc["throughput"]) == {"mean", "std", "per_seed"}
+    assert doc["format"] == "sjrl-baseline/2" and doc["verdicts"] == ["ok"] * 3
+    for figure in ("throughput", "steady_throughput", "decay_ratio"):
+        assert set(doc[figure]) == {"mean", "std", "per_seed"}
 
     code, out, _ = run_cli(capsys, "run", tiny, "-q", "--baseline", base)
     assert code == 0
     assert out.startswith("PASS: ")
 
+    # The mean over the run is on record only; the steady state is gated.
     raised = dict(doc, throughput=dict(doc["throughput"], mean=doc["throughput"]["mean"] * 2))
+    base.write_text(json.dumps(raised))
+    assert run_cli(capsys, "run", tiny, "-q", "--baseline", base)[0] == 0
+    steady = doc["steady_throughput"]
+    raised = dict(doc, steady_throughput=dict(steady, mean=steady["mean"] * 2))
     base.write_text(json.dumps(raised))
     code, out, _ = run_cli(capsys, "run", tiny, "-q", "--baseline", base)
     assert code == 3
-    assert out.startswith("FAIL: ")
+    assert out.startswith("FAIL: steady throughput")
 
     code, out, err = run_cli(capsys, "run", tiny, "-q", "--baseline", base, "--agents", 7)
     assert_one_line_error(code, err, "differ in configuration", "agents 7 vs 8")
@@ -324,39 +331,64 @@ def test_baseline_tolerance_flag(capsys, tiny, tmp_path):
     doc = json.loads(base.read_text())
     assert doc["tolerance"]["relative"] == 0.2
     # 10% above the run: within the stored 20%, outside a 5% override.
-    doc["throughput"]["mean"] *= 1.1
-    doc["throughput"]["std"] = 0.0
+    doc["steady_throughput"]["mean"] *= 1.1
+    doc["steady_throughput"]["std"] = 0.0
     base.write_text(json.dumps(doc))
     assert run_cli(capsys, "run", tiny, "-q", "--baseline", base)[0] == 0
     assert run_cli(capsys, "run", tiny, "-q", "--baseline", base, "--tolerance", 0.05)[0] == 3
 
 
-def _summary(mean: float) -> dict:
-    return {"throughput": {"mean": mean}}
-
-
-def _baseline(mean: float, std: float, relative=0.05, sigmas=3.0) -> dict:
+def _summary(steady: float, decay: float = 1.0, verdicts=("ok",), verdict_t=(None,)) -> dict:
     return {
-        "throughput": {"mean": mean, "std": std},
+        "seeds": list(range(len(verdicts))),
+        "steady_throughput": {"mean": steady},
+        "decay_ratio": {"mean": decay},
+        "time_course": {"verdicts": list(verdicts), "verdict_t": list(verdict_t)},
+    }
+
+
+def _baseline(steady: float, std: float, relative=0.05, sigmas=3.0, decay=1.0) -> dict:
+    return {
+        "steady_throughput": {"mean": steady, "std": std},
+        "decay_ratio": {"mean": decay, "std": 0.0},
         "tolerance": {"relative": relative, "sigmas": sigmas},
     }
 
 
 def test_gate_rule_needs_both_the_relative_and_the_sigma_drop():
     # Drop of 10%: beyond 5%, but within 3 std when the seeds scatter widely -> PASS.
-    assert runner.check_baseline(_summary(0.9), _baseline(1.0, std=0.05)).passed
+    assert gate.check_baseline(_summary(0.9), _baseline(1.0, std=0.05)).passed
     # Same drop with tight seeds -> FAIL.
-    assert not runner.check_baseline(_summary(0.9), _baseline(1.0, std=0.01)).passed
+    assert not gate.check_baseline(_summary(0.9), _baseline(1.0, std=0.01)).passed
     # A drop of 3% is within the relative tolerance however tight the seeds.
-    assert runner.check_baseline(_summary(0.97), _baseline(1.0, std=0.0)).passed
+    assert gate.check_baseline(_summary(0.97), _baseline(1.0, std=0.0)).passed
     # One seed (std 0): the relative tolerance alone decides.
-    assert not runner.check_baseline(_summary(0.94), _baseline(1.0, std=0.0)).passed
+    assert not gate.check_baseline(_summary(0.94), _baseline(1.0, std=0.0)).passed
     # Improvements always pass; an identical run passes despite float round-off.
-    assert runner.check_baseline(_summary(1.5), _baseline(1.0, std=0.0)).passed
-    assert runner.check_baseline(_summary(1.0), _baseline(1.0, 0.0, relative=0.0)).passed
-    result = runner.check_baseline(_summary(0.9), _baseline(1.0, std=0.01))
-    assert result.threshold == pytest.approx(0.95)
-    assert "0.9000 vs baseline 1.0000" in result.line and "-10.00%" in result.line
+    assert gate.check_baseline(_summary(1.5), _baseline(1.0, std=0.0)).passed
+    assert gate.check_baseline(_summary(1.0), _baseline(1.0, 0.0, relative=0.0)).passed
+    result = gate.check_baseline(_summary(0.9), _baseline(1.0, std=0.01))
+    assert result.checks[0].threshold == pytest.approx(0.95)
+    assert "steady throughput 0.9000 vs baseline 1.0000" in result.line
+    assert "-10.00%" in result.line
+
+
+def test_gate_fails_a_decaying_or_stalling_run():
+    decayed = gate.check_baseline(_summary(1.0, decay=0.5), _baseline(1.0, 0.0, decay=0.9))
+    assert not decayed.passed and decayed.line.startswith("FAIL: decay ratio 0.5000")
+    stalled = _summary(1.0, verdicts=("ok", "livelock", "gridlock"), verdict_t=(None, 40, 7))
+    result = gate.check_baseline(stalled, _baseline(1.0, 0.0))
+    assert not result.passed
+    assert result.stalls == ("seed 1 livelocks at timestep 40", "seed 2 gridlocks at timestep 7")
+    assert result.line.startswith("FAIL: seed 1 livelocks at timestep 40; seed 2 gridlocks")
+
+
+def test_baselines_of_the_old_format_are_refused_with_the_fix(capsys, tiny, tmp_path):
+    base = tmp_path / "old.json"
+    base.write_text(json.dumps({"format": "sjrl-baseline/1", "throughput": {"mean": 1.0}}))
+    code, _, err = run_cli(capsys, "run", tiny, "--baseline", base)
+    assert_one_line_error(code, err, "'sjrl-baseline/1' holds the mean throughput only",
+                          "--save-baseline")  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -364,7 +396,7 @@ def test_gate_rule_needs_both_the_relative_and_the_sigma_drop():
     [
         ("{", "not a JSON baseline"),
         ('{"format": "x"}', "format 'x'"),
-        ('{"format": "sjrl-baseline/1"}', "not a baseline file"),
+        ('{"format": "sjrl-baseline/2"}', "not a baseline file"),
     ],
 )
 def test_bad_baseline_files(capsys, tiny, tmp_path, content, fragment):

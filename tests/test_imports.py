@@ -19,11 +19,11 @@ LAYERS: list[tuple[str, ...]] = [
     ("sjrl.registry",),
     ("sjrl.tasks", "sjrl.validate"),
     ("sjrl.world",),
-    ("sjrl.guidance", "sjrl.metrics"),
+    ("sjrl.guidance", "sjrl.metrics", "sjrl.timecourse"),
     ("sjrl.planners", "sjrl.planners.*"),
     ("sjrl.episode", "sjrl.pool", "sjrl.scenario"),
     ("sjrl.learn", "sjrl.learn.*", "sjrl.headroom", "sjrl.physics.*"),
-    ("sjrl.runner",),
+    ("sjrl.runner", "sjrl.gate"),
     ("sjrl.bench", "sjrl.compare", "sjrl.evaluate"),
     ("sjrl.cli", "sjrl.__main__"),
 ]

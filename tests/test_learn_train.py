@@ -249,7 +249,8 @@ def test_paired_gain_is_the_mean_and_standard_error_of_per_seed_differences():
 
     def point(*per_seed):
         throughput = {"mean": np.mean(per_seed), "std": np.std(per_seed), "per_seed": per_seed}
-        return {"agents": 8, "throughput": throughput, "mpd": {"mean": 1.0}}
+        return {"agents": 8, "throughput": throughput, "steady_throughput": throughput,
+                "verdict": "ok", "mpd": {"mean": 1.0}}  # fmt: skip
 
     # Differences 0.1, 0.3, 0.2: mean 0.2, sample std 0.1, s.e.m. 0.1 / sqrt(3).
     base, better = point(1.0, 2.0, 1.5), point(1.1, 2.3, 1.7)

@@ -318,7 +318,10 @@ def test_table_written_as_a_value(tmp_path: Path) -> None:
 
 def test_unknown_key(tmp_path: Path) -> None:
     path = write(tmp_path, '[map]\ngenerator = "warehouse"\n[agents]\ncount = 1\n[run]\nx = 1\n')
-    assert error_of(path) == f"{path}: unknown key 'x' in [run] (valid: steps, seeds, jobs)"
+    assert error_of(path) == (
+        f"{path}: unknown key 'x' in [run] (valid: steps, seeds, jobs, window, warmup, "
+        "stop_on_gridlock)"
+    )
 
 
 def test_physics_tables(tmp_path: Path) -> None:

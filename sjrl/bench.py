@@ -45,6 +45,7 @@ from sjrl.episode import Episode
 from sjrl.errors import GuidanceError, UsageError
 from sjrl.guidance import HeuristicTable, resolve
 from sjrl.kinematics import get_model
+from sjrl.planners.online import OnlineGuidance
 from sjrl.timecourse import DEFAULT_WINDOW, time_course, world_record
 
 TRAIN_MAP = "warehouse:rows=2,cols=4"  # scenarios/train_small_warehouse.toml's map
@@ -82,6 +83,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--steady-seeds", type=_positive_int, default=4, help="seeds in the steady suite"
     )
+    parser.add_argument(
+        "--steady-online", type=int, default=0, metavar="PERIOD",
+        help="run the steady suite with online guidance of this period (default 0: off)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--steady-restart", type=int, default=0, metavar="K",
+        help="run the steady suite with random restarts after K stuck timesteps (default 0)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--steady-pairs", nargs="+", metavar="MODEL:PLANNER",
+        help="model and planner pairs of the steady suite (default: every pair)",
+    )  # fmt: skip
     parser.add_argument(
         "--steady-maps", nargs="+", default=list(PAPER_MAPS), metavar="MAP",
         help="maps of the steady suite: names, files or generators (default: the paper's six)",
@@ -151,13 +164,17 @@ def find_map(name: str, maps_dir: Path | None) -> grid.Map:
 
 
 def timed_run(map_, model, planner_name, agents, steps, seed=0, guidance="uniform", table=None,
-              window=DEFAULT_WINDOW):  # fmt: skip
-    """Run one episode; planner and world-step times are measured separately, and its
-    time course (sjrl.timecourse) is read with ``window``."""
+              window=DEFAULT_WINDOW, online=None, restart_after=0):  # fmt: skip
+    """Run one episode (with ``online`` guidance and random restarts after
+    ``restart_after`` timesteps, if given); planner and world-step times
+    are measured separately, and its time course (sjrl.timecourse) is read with
+    ``window``."""
     w = resolve(guidance, map_)
     if table is None:
         table = HeuristicTable(map_, w, rotations=get_model(model).rotates)
-    episode = Episode.start(map_, model, agents, seed, planner_name, table, w).run(steps)
+    episode = Episode.start(map_, model, agents, seed, planner_name, table, w, online=online,
+                            restart_after=restart_after)  # fmt: skip
+    episode.run(steps)
     plan_s, step_s = np.array(episode.plan_s), np.array(episode.world_s)
     goals, moved, last_goal_t = world_record(episode.world)
     course = time_course(goals, moved, last_goal_t, window)
@@ -177,12 +194,7 @@ def timed_run(map_, model, planner_name, agents, steps, seed=0, guidance="unifor
         "world_ms_per_step": 1e3 * step_s.mean(),
         "heuristic_s": table.build_seconds,
         "first_512": float(goals[:512].mean()),
-        "steady_throughput": course.steady,
-        "decay_ratio": course.decay,
-        "stuck_agents": course.stuck_agents,
-        "verdict": course.verdict,
-        "verdict_t": course.verdict_t,
-        "windows": list(course.windows),
+        **course.figures(),
     }
 
 
@@ -289,11 +301,12 @@ PAPER_MAPS = ("warehouse_small", "sortation_small", "Paris_1_256_small", "empty-
 def steady_suite(args) -> list[dict]:
     """Every planner on ``--steady-maps`` (the six paper maps) for ``--steady-steps``
     timesteps over ``--steady-seeds`` seeds: does the throughput hold?"""
+    online = OnlineGuidance(args.steady_online) if args.steady_online else None
     rows = []
     for map_name in args.steady_maps:
         map_ = find_map(map_name, args.maps)
         tables = {}
-        for planner, model in PAIRS:
+        for planner, model in _steady_pairs(args.steady_pairs):
             rotates = get_model(model).rotates
             if rotates not in tables:
                 tables[rotates] = HeuristicTable(map_, resolve("uniform", map_), rotations=rotates)
@@ -306,7 +319,9 @@ def steady_suite(args) -> list[dict]:
                     args.steady_steps,
                     seed,
                     table=tables[rotates],
-                )  # fmt: skip
+                    online=online,
+                    restart_after=args.steady_restart,
+                )
                 for seed in range(args.steady_seeds)
             ]
             row = {
@@ -317,6 +332,8 @@ def steady_suite(args) -> list[dict]:
                 "agents": args.agents,
                 "steps": args.steady_steps,
                 "seeds": args.steady_seeds,
+                "online_guidance": args.steady_online,
+                "restart_after": args.steady_restart,
                 **{key: _mean_std([r[key] for r in runs]) for key in STEADY_FIGURES},
                 "verdicts": [r["verdict"] for r in runs],
                 "verdict_t": [r["verdict_t"] for r in runs],
@@ -328,6 +345,20 @@ def steady_suite(args) -> list[dict]:
                   f"  decay {row['decay_ratio']['mean']:4.2f}  {'/'.join(row['verdicts'])}",
                   flush=True)  # fmt: skip
     return rows
+
+
+def _steady_pairs(texts: list[str] | None) -> list[tuple[str, str]]:
+    """``--steady-pairs MODEL:PLANNER ...`` as (planner, model) pairs; default every pair."""
+    if not texts:
+        return list(PAIRS)
+    pairs = []
+    for text in texts:
+        model, _, planner = text.partition(":")
+        if (planner, model) not in PAIRS:
+            raise UsageError(f"--steady-pairs: {text!r} is not one of "
+                             f"{', '.join(f'{m}:{p}' for p, m in PAIRS)}")  # fmt: skip
+        pairs.append((planner, model))
+    return pairs
 
 
 STEADY_FIGURES = ("first_512", "steady_throughput", "decay_ratio", "stuck_agents",

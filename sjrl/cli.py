@@ -140,6 +140,27 @@ def _add_overrides(g: argparse._ArgumentGroup) -> None:
         "([planner] checkpoint)",
     )
     g.add_argument(
+        "--online-guidance",
+        type=int,
+        metavar="PERIOD",
+        help="adapt the guidance graph to congestion every PERIOD timesteps "
+        "([planner] online_guidance; default 0: off)",
+    )
+    g.add_argument(
+        "--online-guidance-weight",
+        type=float,
+        metavar="C",
+        help="cost added per agent waiting at an edge's target ([planner] "
+        "online_guidance_weight; default 10)",
+    )
+    g.add_argument(
+        "--restart-after",
+        type=int,
+        metavar="K",
+        help="agents stuck on their vertex K timesteps try their candidates in random order "
+        "([planner] restart_after; default 0: off)",
+    )
+    g.add_argument(
         "--jobs",
         type=int,
         metavar="J",

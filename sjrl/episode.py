@@ -18,6 +18,7 @@ import numpy as np
 from sjrl.grid import Map
 from sjrl.guidance import HeuristicTable
 from sjrl.planners import Planner, make_planner
+from sjrl.planners.online import OnlineGuidance
 from sjrl.world import World
 
 # ``propose(episode)``: this timestep's proposals (None: the planner's own choice).
@@ -48,11 +49,16 @@ class Episode:
         guidance: np.ndarray,
         policy=None,
         tasks: str | Path = "uniform",
+        online: OnlineGuidance | None = None,
+        restart_after: int = 0,
     ) -> Episode:
         """A fresh world of ``agents`` agents and the planner called ``planner``, both
-        seeded with ``seed`` (``policy``: a learned planner's agent policy)."""
+        seeded with ``seed`` (``policy``: a learned planner's agent policy; ``online``:
+        online guidance; ``restart_after``: random restarts of stuck agents)."""
         world = World(map_, model, agents, seed, tasks)
-        return cls(world, make_planner(planner, world, heuristic, guidance, seed, policy))
+        made = make_planner(planner, world, heuristic, guidance, seed, policy, online,
+                            restart_after)  # fmt: skip
+        return cls(world, made)
 
     def step(self, proposals: np.ndarray | None = None) -> np.ndarray:
         """Plan and commit one timestep; the agents that finished a goal."""

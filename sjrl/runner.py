@@ -31,7 +31,7 @@ from sjrl.metrics import mean_pairwise_distance, seed_stats
 from sjrl.pool import map_units
 from sjrl.registry import GUIDANCE_NAMED, VERDICTS
 from sjrl.scenario import Scenario, check_agents_fit
-from sjrl.timecourse import StallWatch, TimeCourse, time_course, world_record
+from sjrl.timecourse import StallWatch, time_course, world_record
 
 CACHE_ENV = "SJRL_CACHE_DIR"
 """Environment variable naming the heuristic cache folder; empty disables the cache."""
@@ -140,9 +140,10 @@ def _warm_up(scenario: Scenario, grid_map: Map, guidance: np.ndarray, heuristic,
 
 def _episode(scenario: Scenario, grid_map: Map, heuristic, guidance, policy, seed: int) -> Episode:
     """The scenario's world and planner for one seed."""
-    agents = scenario.agents
-    return Episode.start(grid_map, scenario.model, agents.count, seed, scenario.planner.name,
-                         heuristic, guidance, policy, agents.tasks)  # fmt: skip
+    agents, planner = scenario.agents, scenario.planner
+    return Episode.start(grid_map, scenario.model, agents.count, seed, planner.name, heuristic,
+                         guidance, policy, agents.tasks, planner.online,
+                         planner.restart_after)  # fmt: skip
 
 
 def run_seed(
@@ -217,7 +218,7 @@ def run_seed(
         "wait_fraction": world.wait_fraction(),
         "mpd": mean_pairwise_distance(setup.map.cells[positions]),
         "wait_count": world.wait_count.tolist(),
-        **_course_figures(time_course(*world_record(world), run.window, run.warmup_steps)),
+        **time_course(*world_record(world), run.window, run.warmup_steps).figures(),
         "stopped_at": world.t if world.t < run.steps else None,
     }
     if physical is not None:
@@ -240,18 +241,6 @@ def _after_step(run, on_step: Callable[[], None] | None):
         return watch is not None and watch.update(world.just_moved, int(arrived.sum())) is not None
 
     return after
-
-
-def _course_figures(course: TimeCourse) -> dict[str, Any]:
-    """A time course as per-seed figures of a run result."""
-    return {
-        "steady_throughput": course.steady,
-        "decay_ratio": course.decay,
-        "stuck_agents": course.stuck_agents,
-        "verdict": course.verdict,
-        "verdict_t": course.verdict_t,
-        "windows": list(course.windows),
-    }
 
 
 def _run_seed_job(scenario: Scenario, seed_and_keep: tuple[int, bool]) -> dict[str, Any]:

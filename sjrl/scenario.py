@@ -23,6 +23,8 @@ from typing import Any
 from sjrl.errors import ParamError, ScenarioError
 from sjrl.grid import GENERATOR_NAMES, shipped_maps
 from sjrl.physics.params import DisturbanceParams, RobotParams, level
+from sjrl.planners.online import DEFAULT_WEIGHT as ONLINE_WEIGHT
+from sjrl.planners.online import OnlineGuidance
 from sjrl.registry import (
     CHECKPOINT_PLANNERS,
     DEFAULT_MODEL,
@@ -256,6 +258,13 @@ class PlannerSpec:
     # Whether the checkpoint's trained graph (if it has one) replaces `guidance`; false
     # takes only its agent policy, e.g. to run one method's agent on another's graph.
     checkpoint_graph: bool = True
+    # Online guidance (sjrl.planners.online): every this many timesteps the graph adapts
+    # to the congestion met (0: never, the seed's fixed graph), by this much per agent.
+    online_guidance: int = 0
+    online_guidance_weight: float = ONLINE_WEIGHT
+    # Random restarts: an agent stuck on its vertex this many timesteps ranks its
+    # candidates at random (0: never, the seed's algorithms).
+    restart_after: int = 0
 
     def __post_init__(self) -> None:
         _choice(self.name, tuple(PLANNERS), "planner", "name")
@@ -281,6 +290,12 @@ class PlannerSpec:
                 table="planner",
                 key="checkpoint_graph",
             )
+        for key in ("online_guidance", "restart_after"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ScenarioError(f"must be a non-negative integer (0: off), got {_show(value)}",
+                                    table="planner", key=key)  # fmt: skip
+        _numbers({"online_guidance_weight": self.online_guidance_weight}, "planner")
         if self.checkpoint is not None:
             if self.name not in CHECKPOINT_PLANNERS:
                 raise ScenarioError(
@@ -299,6 +314,13 @@ class PlannerSpec:
                 table="planner",
                 key="checkpoint",
             )
+
+    @property
+    def online(self) -> OnlineGuidance | None:
+        """The planner's online guidance settings, or None when it is off."""
+        if not self.online_guidance:
+            return None
+        return OnlineGuidance(self.online_guidance, float(self.online_guidance_weight))
 
 
 @dataclass(frozen=True)
@@ -653,6 +675,9 @@ FLAG_KEYS: dict[str, tuple[str, str]] = {
     "planner": ("planner", "name"),
     "guidance": ("planner", "guidance"),
     "checkpoint": ("planner", "checkpoint"),
+    "online_guidance": ("planner", "online_guidance"),
+    "online_guidance_weight": ("planner", "online_guidance_weight"),
+    "restart_after": ("planner", "restart_after"),
     "steps": ("run", "steps"),
     "seeds": ("run", "seeds"),
     "jobs": ("run", "jobs"),

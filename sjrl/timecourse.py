@@ -21,7 +21,7 @@ ends a run with it); :func:`time_course` runs the same watch over a whole record
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -67,10 +67,16 @@ class TimeCourse:
     verdict: str
     verdict_t: int | None
 
-    def to_dict(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["windows"] = list(self.windows)
-        return out
+    def figures(self) -> dict[str, Any]:
+        """The per-run figures of a run result and a bench row, by their summary names."""
+        return {
+            "steady_throughput": self.steady,
+            "decay_ratio": self.decay,
+            "stuck_agents": self.stuck_agents,
+            "verdict": self.verdict,
+            "verdict_t": self.verdict_t,
+            "windows": list(self.windows),
+        }
 
 
 def time_course(

@@ -1,0 +1,120 @@
+"""Online guidance: the graph follows the congestion met, every ``period`` timesteps."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sjrl import cli
+from sjrl.episode import Episode
+from sjrl.grid import Map
+from sjrl.guidance import HeuristicTable, resolve
+from sjrl.planners.online import MEMORY, OnlineGuidance
+
+# A corridor with a side room: 12 agents crowd it, so some wait every timestep.
+CORRIDOR = """
+..........
+.@@@@@@@@.
+..........
+"""
+
+
+def episode(online: OnlineGuidance | None, seed: int = 0) -> Episode:
+    m = Map.from_text(CORRIDOR)
+    w = resolve("uniform", m)
+    return Episode.start(m, "r2", 12, seed, "causal_pibt", HeuristicTable(m, w, True), w,
+                         online=online)  # fmt: skip
+
+
+def test_without_online_guidance_the_graph_stays():
+    ep = episode(None).run(30)
+    assert ep.planner.adapter is None
+    assert np.array_equal(ep.planner.guidance, resolve("uniform", ep.world.map))
+
+
+def test_the_graph_adapts_at_each_period_to_the_waits_seen():
+    ep = episode(OnlineGuidance(period=10, weight=2.0))
+    base = ep.planner.guidance.copy()
+    ep.run(10)  # planned at timesteps 0..9: no update yet
+    assert ep.planner.adapter.updates == 0 and np.array_equal(ep.planner.guidance, base)
+    waits = ep.world.wait_count.copy()
+    table = ep.planner.heuristic
+    ep.step()  # the plan at timestep 10 updates the graph first
+    adapter = ep.planner.adapter
+    assert adapter.updates == 1
+    # The congestion: waiting agents per timestep at each vertex, blended with memory.
+    assert np.allclose(adapter.congestion, (1 - MEMORY) * waits / 10)
+    # Every real edge costs its base plus weight x the congestion at its target vertex.
+    nbr = ep.world.map.nbr
+    expected = base.copy()
+    expected[:, :4] += 2.0 * np.where(nbr >= 0, adapter.congestion[np.maximum(nbr, 0)], 0.0)
+    assert np.array_equal(ep.planner.guidance, expected)
+    assert (ep.planner.guidance[:, :4] > base[:, :4]).any()  # somebody waited somewhere
+    assert np.isinf(ep.planner.guidance[:, :4][np.isinf(base[:, :4])]).all()  # no edge stays
+    assert ep.planner.heuristic is not table  # rebuilt for the new costs
+
+
+def test_online_guidance_is_reproducible_and_changes_the_plan():
+    a = episode(OnlineGuidance(period=8)).run(80).world.to_trace()
+    b = episode(OnlineGuidance(period=8)).run(80).world.to_trace()
+    fixed = episode(None).run(80).world.to_trace()
+    assert a == b
+    assert a["states"] != fixed["states"]
+
+
+@pytest.mark.parametrize(("period", "weight"), [(0, 1.0), (-3, 1.0), (4, -1.0)])
+def test_bad_settings_are_refused(period, weight):
+    with pytest.raises(ValueError, match="online guidance"):
+        OnlineGuidance(period, weight)
+
+
+def test_scenario_key_and_flag(tmp_path, capsys):
+    summary = tmp_path / "s.json"
+    code = cli.main(["run", "--steps", "64", "--num-seeds", "1", "--online-guidance", "16",
+                     "--json", str(summary), "-q"])  # fmt: skip
+    assert code == 0
+    assert json.loads(summary.read_text())["steps"] == 64
+    assert cli.main(["run", "--online-guidance", "-1"]) == 2
+    assert "--online-guidance: must be a non-negative integer (0: off)" in capsys.readouterr().err
+
+
+# Random restarts ---------------------------------------------------------------------
+
+
+def _random20(tmp_path, capsys, restart_after: int) -> dict:
+    summary = tmp_path / f"r{restart_after}.json"
+    code = cli.main(["run", "--map", "random-32-32-20", "--agents", "256", "--model", "standard",
+                     "--steps", "1000", "--num-seeds", "1", "--window", "128",
+                     "--restart-after", str(restart_after), "--json", str(summary),
+                     "-q"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    return json.loads(summary.read_text())
+
+
+def test_random_restarts_dissolve_the_gridlock_of_a_dense_cluster(tmp_path, capsys):
+    # PIBT for the standard model gridlocks on Random-20 at 256 agents within 300 steps;
+    # stuck agents that try their neighbours in random order keep the fleet moving.
+    seed_algorithm = _random20(tmp_path, capsys, 0)
+    assert seed_algorithm["time_course"]["verdicts"] == ["gridlock"]
+    restarted = _random20(tmp_path, capsys, 16)
+    assert restarted["time_course"]["verdicts"] == ["ok"]
+    assert restarted["steady_throughput"]["mean"] > 1.0
+
+
+def test_random_restarts_are_reproducible_and_off_by_default():
+    m = Map.from_text(CORRIDOR)
+    w = resolve("uniform", m)
+    table = HeuristicTable(m, w, True)
+
+    def trace(restart_after: int) -> dict:
+        return Episode.start(m, "r2", 12, 3, "causal_pibt", table, w,
+                             restart_after=restart_after).run(60).world.to_trace()  # fmt: skip
+
+    assert Episode.start(m, "r2", 12, 3, "causal_pibt", table, w).planner.restart_after == 0
+    assert trace(4) == trace(4)
+    assert (
+        trace(0) == Episode.start(m, "r2", 12, 3, "causal_pibt", table, w).run(60).world.to_trace()
+    )
+    assert trace(4) != trace(0)

@@ -239,6 +239,18 @@ def large_suite(args) -> list[dict]:
     return [{"case": "causal_pibt (r2), on-demand tables", **r}]
 
 
+def _seed_runs(map_, tables, planner, model, guidance, agents, steps, seeds, **options):
+    """``timed_run`` on seeds 0..seeds-1, sharing one heuristic table per state graph
+    (with or without orientations) in ``tables``."""
+    rotates = get_model(model).rotates
+    if rotates not in tables:
+        tables[rotates] = HeuristicTable(map_, resolve(guidance, map_), rotations=rotates)
+    return [
+        timed_run(map_, model, planner, agents, steps, seed, guidance, tables[rotates], **options)
+        for seed in range(seeds)
+    ]
+
+
 def throughput_suite(args) -> list[dict]:
     rows = []
     for map_name in ("warehouse_small", "sortation_small"):
@@ -246,24 +258,8 @@ def throughput_suite(args) -> list[dict]:
         for guidance in ("uniform", "expert"):
             tables = {}
             for planner, model in PAIRS:
-                rotates = get_model(model).rotates
-                if rotates not in tables:
-                    tables[rotates] = HeuristicTable(
-                        map_, resolve(guidance, map_), rotations=rotates
-                    )
-                runs = [
-                    timed_run(
-                        map_,
-                        model,
-                        planner,
-                        args.agents,
-                        args.steps,
-                        seed,
-                        guidance,
-                        tables[rotates],
-                    )  # fmt: skip
-                    for seed in range(args.seeds)
-                ]
+                runs = _seed_runs(map_, tables, planner, model, guidance, args.agents,
+                                  args.steps, args.seeds)  # fmt: skip
                 per_seed = [r["throughput"] for r in runs]
                 steady = _mean_std([r["steady_throughput"] for r in runs])
                 verdicts = [r["verdict"] for r in runs]
@@ -307,23 +303,9 @@ def steady_suite(args) -> list[dict]:
         map_ = find_map(map_name, args.maps)
         tables = {}
         for planner, model in _steady_pairs(args.steady_pairs):
-            rotates = get_model(model).rotates
-            if rotates not in tables:
-                tables[rotates] = HeuristicTable(map_, resolve("uniform", map_), rotations=rotates)
-            runs = [
-                timed_run(
-                    map_,
-                    model,
-                    planner,
-                    args.agents,
-                    args.steady_steps,
-                    seed,
-                    table=tables[rotates],
-                    online=online,
-                    restart_after=args.steady_restart,
-                )
-                for seed in range(args.steady_seeds)
-            ]
+            runs = _seed_runs(map_, tables, planner, model, "uniform", args.agents,
+                              args.steady_steps, args.steady_seeds, online=online,
+                              restart_after=args.steady_restart)  # fmt: skip
             row = {
                 "case": "steady state",
                 "map": map_.name,

@@ -71,6 +71,15 @@ def _positive_int(value: Any, table: str, key: str) -> int:
     return value
 
 
+def _non_negative_int(value: Any, table: str, key: str, note: str = "") -> int:
+    """``note``, e.g. " (0: off)", follows "integer" in the message."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ScenarioError(
+            f"must be a non-negative integer{note}, got {_show(value)}", table=table, key=key
+        )
+    return value
+
+
 def _string(value: Any, table: str, key: str) -> str:
     if not isinstance(value, str):
         raise ScenarioError(f"must be a string, got {_show(value)}", table=table, key=key)
@@ -291,10 +300,7 @@ class PlannerSpec:
                 key="checkpoint_graph",
             )
         for key in ("online_guidance", "restart_after"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ScenarioError(f"must be a non-negative integer (0: off), got {_show(value)}",
-                                    table="planner", key=key)  # fmt: skip
+            _non_negative_int(getattr(self, key), "planner", key, " (0: off)")
         _numbers({"online_guidance_weight": self.online_guidance_weight}, "planner")
         if self.checkpoint is not None:
             if self.name not in CHECKPOINT_PLANNERS:
@@ -331,7 +337,7 @@ class RunSpec:
     first half of the run), and whether a seed ends at its first stall verdict."""
 
     steps: int = DEFAULT_STEPS
-    seeds: tuple[int, ...] = _reads(lambda value, *_: _seeds(value), (0,))
+    seeds: tuple[int, ...] = (0,)  # __post_init__ reads an int n as seeds 0..n-1
     jobs: int = 1
     window: int = DEFAULT_WINDOW
     warmup: int | None = None
@@ -343,9 +349,7 @@ class RunSpec:
         _positive_int(self.jobs, "run", "jobs")
         _positive_int(self.window, "run", "window")
         if self.warmup is not None:
-            if isinstance(self.warmup, bool) or not isinstance(self.warmup, int) or self.warmup < 0:
-                raise ScenarioError(f"must be a non-negative integer, got {_show(self.warmup)}",
-                                    table="run", key="warmup")  # fmt: skip
+            _non_negative_int(self.warmup, "run", "warmup")
             if self.warmup >= self.steps:
                 raise ScenarioError(
                     f"must be below [run] steps ({self.steps}) to leave a steady state, "
@@ -490,17 +494,9 @@ class TrainSpec:
         for key in ("iterations", "rollout_steps", "rollouts", "popsize", "scoring_seeds",
                     "workers"):  # fmt: skip
             _positive_int(getattr(self, key), "train", key)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ScenarioError(
-                f"must be a non-negative integer, got {_show(self.seed)}", table="train", key="seed"
-            )
-        if self.warmup is not None and (
-            isinstance(self.warmup, bool) or not isinstance(self.warmup, int) or self.warmup < 0
-        ):
-            raise ScenarioError(
-                f"must be a non-negative integer, got {_show(self.warmup)}",
-                table="train", key="warmup",
-            )  # fmt: skip
+        _non_negative_int(self.seed, "train", "seed")
+        if self.warmup is not None:
+            _non_negative_int(self.warmup, "train", "warmup")
         _numbers({"lr": self.lr}, "train")
         if not self.lr > 0:
             raise ScenarioError(f"must be positive, got {_show(self.lr)}", table="train", key="lr")

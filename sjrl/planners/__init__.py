@@ -31,6 +31,8 @@ def make_planner(
     ``restart_after`` > 0 has agents stuck on a vertex that long try their candidates in
     random order (Planner._restart_noise).
     """
+    if restart_after < 0:
+        raise ValueError(f"restart_after must be >= 0, got {restart_after}")
     kind = "causal_pibt" if name in LEARNED_PLANNERS else name
     try:
         cls = PLANNER_CLASSES[kind]
@@ -46,8 +48,6 @@ def make_planner(
     planner.name = name  # runs and outputs name the learned planner, not its search
     if online is not None:
         planner.adapter = GuidanceAdapter(online, guidance, world.wait_count)
-    if restart_after < 0:
-        raise ValueError(f"restart_after must be >= 0, got {restart_after}")
     planner.restart_after = restart_after
     return planner
 

@@ -51,6 +51,9 @@ class Planner:
         # Unique fractional tie-breakers, as in PIBT.
         self.priority = self.rng.permutation(n) / n
         self.rotates = world.model.rotates
+        # Timesteps each agent has stood on its vertex, for the random restarts.
+        self._still = np.zeros(n, dtype=np.int64)
+        self._last_pos = world.pos.copy()
 
     def plan(self, world: World, proposals: np.ndarray | None = None) -> np.ndarray:
         """The joint action of this timestep (the agent policy's proposals by default)."""
@@ -73,9 +76,6 @@ class Planner:
         cluster whose every push chain fails all agents stay for ever (a gridlock:
         BENCHMARKS.md, steady state); a stuck agent that tries its neighbours in random
         order makes room, and the cluster dissolves."""
-        if world.t == 0 or not hasattr(self, "_still"):
-            self._still = np.zeros(world.num_agents, dtype=np.int64)
-            self._last_pos = world.pos.copy()
         self._still = np.where(world.pos == self._last_pos, self._still + 1, 0)
         self._last_pos = world.pos.copy()
         stuck = self._still >= self.restart_after

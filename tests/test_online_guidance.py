@@ -72,7 +72,8 @@ def test_bad_settings_are_refused(period, weight):
 
 def test_scenario_key_and_flag(tmp_path, capsys):
     summary = tmp_path / "s.json"
-    code = cli.main(["run", "--steps", "64", "--num-seeds", "1", "--online-guidance", "16",
+    code = cli.main(["run", "--map", "empty:12x12", "--agents", "20", "--steps", "64",
+                     "--num-seeds", "1", "--online-guidance", "16", "--restart-after", "8",
                      "--json", str(summary), "-q"])  # fmt: skip
     assert code == 0
     assert json.loads(summary.read_text())["steps"] == 64

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
@@ -48,14 +47,16 @@ class Episode:
         heuristic: HeuristicTable,
         guidance: np.ndarray,
         policy=None,
-        tasks: str | Path = "uniform",
+        tasks="uniform",
         online: OnlineGuidance | None = None,
         restart_after: int = 0,
+        starts: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> Episode:
         """A fresh world of ``agents`` agents and the planner called ``planner``, both
         seeded with ``seed`` (``policy``: a learned planner's agent policy; ``online``:
-        online guidance; ``restart_after``: random restarts of stuck agents)."""
-        world = World(map_, model, agents, seed, tasks)
+        online guidance; ``restart_after``: random restarts of stuck agents; ``tasks``
+        and ``starts`` as for :class:`~sjrl.world.World`)."""
+        world = World(map_, model, agents, seed, tasks, starts)
         made = make_planner(planner, world, heuristic, guidance, seed, policy, online,
                             restart_after)  # fmt: skip
         return cls(world, made)

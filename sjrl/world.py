@@ -9,6 +9,7 @@ that timestep and the agent gets its next goal at once.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +25,12 @@ TRACE_FORMAT = "lmapf-trace/1"
 class World:
     """N agents on a map under one model, with a lifelong goal stream.
 
-    ``tasks`` is ``"uniform"`` (goals from the seeded stream) or a path to a task file.
-    Start vertices are distinct and uniform, orientations uniform; every random choice
-    comes from ``numpy.random.default_rng(seed)``.
+    ``tasks`` is ``"uniform"`` (goals from the seeded stream), a path to a task file, or
+    a function ``make(rng) -> GoalStream`` called at every reset (for task sources of
+    their own: LoRR problems, the tasks of an external plan). ``starts`` gives the start
+    vertices and orientations (two int arrays [N]); without it start vertices are
+    distinct and uniform, orientations uniform. Every random choice comes from
+    ``numpy.random.default_rng(seed)``.
     """
 
     def __init__(
@@ -35,7 +39,8 @@ class World:
         model: Model | str,
         num_agents: int,
         seed: int = 0,
-        tasks: str | Path = "uniform",
+        tasks: str | Path | Callable[[np.random.Generator], GoalStream] = "uniform",
+        starts: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
         self.map = map_
         self.model = get_model(model) if isinstance(model, str) else model
@@ -45,7 +50,21 @@ class World:
             )
         self.num_agents = num_agents
         self.tasks_source = tasks
+        self.starts = None if starts is None else self._checked_starts(*starts)
         self.reset(seed)
+
+    def _checked_starts(self, pos, ori) -> tuple[np.ndarray, np.ndarray]:
+        pos, ori = np.asarray(pos, dtype=np.int64), np.asarray(ori, dtype=np.int64)
+        n, V = self.num_agents, self.map.num_vertices
+        if pos.shape != (n,) or ori.shape != (n,):
+            raise ValueError(
+                f"starts must be two arrays of {n} entries, got {pos.shape}, {ori.shape}"
+            )
+        if ((pos < 0) | (pos >= V)).any() or len(np.unique(pos)) != n:
+            raise ValueError("start vertices must be distinct free vertices of the map")
+        if ((ori < 0) | (ori > 3)).any() or (not self.model.rotates and ori.any()):
+            raise ValueError(f"start orientations must be 0..3 (all 0 under {self.model.name})")
+        return pos, ori
 
     # Episode -------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> None:
@@ -54,16 +73,20 @@ class World:
             self.seed = seed
         start_rng, task_rng = np.random.default_rng(self.seed).spawn(2)
         n, V = self.num_agents, self.map.num_vertices
-        self.pos = start_rng.choice(V, size=n, replace=False).astype(np.int64)
-        if self.model.rotates:
-            self.ori = start_rng.integers(4, size=n).astype(np.int64)
+        if self.starts is not None:
+            self.pos, self.ori = self.starts[0].copy(), self.starts[1].copy()
         else:
-            self.ori = np.zeros(n, dtype=np.int64)
-        self.goal_stream: GoalStream = (
-            UniformGoals(V, task_rng)
-            if self.tasks_source == "uniform"
-            else GoalsFromFile(self.tasks_source, self.map)
-        )
+            self.pos = start_rng.choice(V, size=n, replace=False).astype(np.int64)
+            if self.model.rotates:
+                self.ori = start_rng.integers(4, size=n).astype(np.int64)
+            else:
+                self.ori = np.zeros(n, dtype=np.int64)
+        if callable(self.tasks_source):
+            self.goal_stream: GoalStream = self.tasks_source(task_rng)
+        elif self.tasks_source == "uniform":
+            self.goal_stream = UniformGoals(V, task_rng)
+        else:
+            self.goal_stream = GoalsFromFile(self.tasks_source, self.map)
         self.t = 0
         self.finished = 0
         self.finished_per_agent = np.zeros(n, dtype=np.int64)

@@ -18,11 +18,19 @@ of the slowest robot.
 Disturbances (sjrl.physics.disturbances): per-action delays postpone an action's start under
 ``adg`` and freeze the robot while its schedule runs on under ``timed``; random stops
 freeze a robot; speed factors slow a robot's profile clock (``adg``) or cap its wheels
-(``timed``); wheel noise perturbs the commanded wheel speeds.
+(``timed``); wheel noise perturbs the commanded wheel speeds. The LoRR delay model
+(sjrl.physics.delays) freezes a robot during its delays, tick ``k`` being the time
+``[k, k + 1) * tick_s`` with ``tick_s = nominal_step_s / ticks_per_action``; a robot in such
+a delay starts no new action under ``adg``.
+
+The ``ticks`` fidelity (sjrl.physics.ticks) executes on the grid in integer ticks without
+MuJoCo: :func:`execute` hands it over, and this module loads the MuJoCo side (robot,
+motion) only when an :class:`Executor` is built.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -30,33 +38,26 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import ruckig
 
+from sjrl.errors import ScenarioError
 from sjrl.physics.adg import ADG, MOVE
+from sjrl.physics.delays import LorrDelays
 from sjrl.physics.disturbances import Disturbances
-from sjrl.physics.motion import (
-    FORWARD,
-    ROTATE,
-    Primitives,
-    Tracker,
-    forward_profile,
-    reached,
-    rotate_profile,
-)
-from sjrl.physics.params import DisturbanceParams, RobotParams
-from sjrl.physics.robot import Fleet, grid_pose, wrap_angle
+from sjrl.physics.params import TICKS, DisturbanceParams, RobotParams
 from sjrl.physics.safety import SafetyMonitor
-from sjrl.timecourse import DEFAULT_WINDOW, time_course
+from sjrl.physics.ticks import TIME_CAP_FACTOR, TickExecutor, goal_time_course
+from sjrl.timecourse import DEFAULT_WINDOW
 from sjrl.world import World
 
 POSE_LOG_DT = 0.1  # s between pose-log samples
 DEADLOCK_CHECK_DT = 1.0  # s between ADG deadlock checks
 CLEARANCE_THRESHOLD = 0.1  # m: "time below clearance" counts below this
 NEAR_MISS = 0.05  # m
-# An adg run that needs this many times its planned duration (plus a minute) is stopped
-# and reported as incomplete, so that robots wedged against each other cannot hang a
-# sweep. A timed run keeps its schedule: it ends this many nominal timesteps after the
+# An adg run that needs TIME_CAP_FACTOR times its planned duration (plus a minute) is
+# stopped and reported as incomplete, so that robots wedged against each other cannot hang
+# a sweep. A timed run keeps its schedule: it ends this many nominal timesteps after the
 # schedule at the latest.
-TIME_CAP_FACTOR = 10.0
 TIMED_GRACE_STEPS = 5
 
 # Robot states.
@@ -66,11 +67,30 @@ IDLE_STATE, DELAYED, TURNING, DRIVING, ALIGNED = 0, 1, 2, 3, 4
 
 
 def nominal_step(params: RobotParams) -> float:
-    """Seconds of a nominal timestep: the longer of forward one cell and rotate 90 deg."""
+    """Seconds of a nominal timestep: the longer of forward one cell and rotate 90 deg.
+
+    The durations of sjrl.physics.motion's profiles (``primitive_durations``), timed here
+    with ruckig directly, so that the ticks fidelity needs no MuJoCo.
+    """
     return max(
-        forward_profile(params.cell, params).duration,
-        rotate_profile(math.pi / 2, params).duration,
+        _rest_to_rest(params.cell, params.v_max, params.a_max, params.jerk_max),
+        _rest_to_rest(math.pi / 2, params.yaw_rate_max, params.yaw_acc_max, params.yaw_jerk_max),
     )
+
+
+@functools.lru_cache(maxsize=64)
+def _rest_to_rest(distance: float, v_max: float, a_max: float, j_max: float) -> float:
+    """Duration (s) of the time-optimal jerk-limited 1-DOF motion over ``distance`` from
+    rest to rest (zero acceleration at both ends), as motion.forward_profile times it."""
+    inp = ruckig.InputParameter(1)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [0.0], [0.0]
+    inp.target_position, inp.target_velocity, inp.target_acceleration = [distance], [0.0], [0.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v_max], [a_max], [j_max]
+    traj = ruckig.Trajectory(1)
+    result = ruckig.Ruckig(1).calculate(inp, traj)
+    if result != ruckig.Result.Working:
+        raise RuntimeError(f"ruckig cannot time a rest-to-rest motion of {distance}: {result}")
+    return float(traj.duration)
 
 
 def execute(
@@ -85,13 +105,35 @@ def execute(
 
     ``plan_step()`` plans and commits one timestep of ``world`` and returns the agents
     that finished a goal; ``options`` are the :class:`Executor`'s (dispatch, lead, steps,
-    seed, record_path). With ``poses_path`` the pose log is written there.
+    seed, record_path, window). With ``poses_path`` the pose log is written there.
+    ``params.fidelity == "ticks"`` runs the :class:`~sjrl.physics.ticks.TickExecutor`
+    instead, without MuJoCo; it has neither a pose log nor a recording.
     """
+    if params.fidelity == TICKS:
+        for name, path in (("poses", poses_path), ("record", options.pop("record_path", None))):
+            if path is not None:
+                # A ScenarioError: the command line reports it as one line.
+                raise ScenarioError(
+                    f"the ticks fidelity has no physical poses to write; drop it (--{name}) "
+                    'or use [robot] fidelity = "planar"',
+                    table="output",
+                    key=name,
+                )
+        ticks = TickExecutor(world, plan_step, params, disturbance, nominal_step(params), **options)
+        return ticks.run()
     executor = Executor(world, plan_step, params, disturbance, **options)
     result = executor.run()
     if poses_path is not None:
         executor.save_poses(poses_path)
     return result
+
+
+def _load_simulation() -> None:
+    """Import the MuJoCo side into this module's namespace, on the first Executor: the
+    ticks fidelity runs without mujoco."""
+    global FORWARD, ROTATE, Primitives, Tracker, reached, Fleet, grid_pose, wrap_angle
+    from sjrl.physics.motion import FORWARD, ROTATE, Primitives, Tracker, reached
+    from sjrl.physics.robot import Fleet, grid_pose, wrap_angle
 
 
 class Executor:
@@ -111,6 +153,7 @@ class Executor:
         record_path: Path | None = None,
         window: int = DEFAULT_WINDOW,
     ) -> None:
+        _load_simulation()
         self.world, self.plan_step, self.params = world, plan_step, params
         self.dispatch, self.lead, self.steps, self.window = dispatch, lead, steps, window
         n = world.num_agents
@@ -125,6 +168,9 @@ class Executor:
         self.disturb = Disturbances(disturbance, n, rng)
         self.safety = SafetyMonitor(n, params.radius, CLEARANCE_THRESHOLD, NEAR_MISS)
         self.nominal = nominal_step(params)
+        # LoRR delays: tick k is the time [k, k + 1) * tick_s.
+        self.tick_s = self.nominal / params.ticks_per_action
+        self.lorr = LorrDelays(disturbance, n, seed) if disturbance.lorr else None
         # Per robot: state, the node being executed and the nodes of a merged drive,
         # the nominal (grid) yaw, the profile clock, and until when it is frozen.
         self.state = np.zeros(n, dtype=np.int8)
@@ -169,8 +215,14 @@ class Executor:
                 self._commit()
 
     # Dispatch --------------------------------------------------------------------------
+    def _lorr_delayed(self, t: float) -> np.ndarray:
+        """[N] bool: robots in a LoRR delay at time ``t`` (none without the model)."""
+        if self.lorr is None:
+            return np.zeros(self.n, dtype=bool)
+        return self.lorr.delayed_at(int(t / self.tick_s + 1e-9))
+
     def _dispatch_adg(self) -> None:
-        idle = self.state == IDLE_STATE
+        idle = (self.state == IDLE_STATE) & ~self._lorr_delayed(self.t)
         ready = np.flatnonzero(idle & self.adg.ready_mask())
         if ready.size:
             nodes = self.adg.next_nodes()[ready]
@@ -411,7 +463,7 @@ class Executor:
     def _control(self, dt: float) -> np.ndarray:
         """One control period: references, feedback, disturbances, physics, safety."""
         t = self.t
-        stopped = self.disturb.stopped(t, dt) | (self.frozen_until > t)
+        stopped = self.disturb.stopped(t, dt) | (self.frozen_until > t) | self._lorr_delayed(t)
         if self.dispatch == "adg":
             rate = np.where(stopped, 0.0, self.disturb.speed_factor)
             self.clock += rate * dt
@@ -463,22 +515,20 @@ class Executor:
             "realtime_factor": sim / wall if wall else 0.0,
             "wall_s": wall,
             "incomplete": incomplete,
+            **self._lorr_figures(),
         }
+
+    def _lorr_figures(self) -> dict[str, Any]:
+        """With the LoRR delay model: the tick length and every robot's delay intervals
+        ([start_tick, end_tick], the kit's delayIntervals)."""
+        if self.lorr is None:
+            return {}
+        return {"tick_s": self.tick_s, "delay_intervals": self.lorr.intervals()}
 
     def _time_course(self, sim: float) -> dict[str, Any]:
         """Goals per minute in windows of ``window`` nominal timesteps of physical time,
         the steady state (the second half of the run) and the decay ratio."""
-        bins = max(1, math.ceil(sim / self.nominal))
-        step = np.minimum((np.asarray(self.goal_times) / self.nominal).astype(np.int64), bins - 1)
-        goals = np.bincount(step, minlength=bins)
-        no_stall_check = np.ones(bins, dtype=bool)  # the ADG deadlock check covers stalls
-        course = time_course(goals, no_stall_check, np.zeros(0), self.window)
-        per_min = 60.0 / self.nominal
-        return {
-            "goals_per_min_windows": [w * per_min for w in course.windows],
-            "steady_goals_per_min": course.steady * per_min,
-            "physical_decay_ratio": course.decay,
-        }
+        return goal_time_course(np.asarray(self.goal_times), sim, self.nominal, self.window)
 
     def save_poses(self, path: Path) -> None:
         """The pose log of docs/architecture.md section 7: t[K], pose[K, N, 3], radius, cell."""

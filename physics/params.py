@@ -15,11 +15,20 @@ from typing import Any
 
 from sjrl.errors import ParamError
 
-# Physics step per fidelity when RobotParams.physics_dt is None. Wheel-floor contacts need
-# a short step to stay stiff; the planar model has only servos and rare robot contacts.
-# Its keys are the fidelities (sjrl.registry.FIDELITIES).
+# Physics step per MuJoCo fidelity when RobotParams.physics_dt is None. Wheel-floor contacts
+# need a short step to stay stiff; the planar model has only servos and rare robot contacts.
 DEFAULT_PHYSICS_DT = {"planar": 0.01, "wheels": 0.002}
-FIDELITIES = tuple(DEFAULT_PHYSICS_DT)
+MUJOCO_FIDELITIES = tuple(DEFAULT_PHYSICS_DT)
+# The fidelities (sjrl.registry.FIDELITIES): the MuJoCo ones and "ticks", the plan executed
+# on the grid in integer ticks as LoRR v3 executes it (sjrl.physics.ticks: no physics step,
+# no MuJoCo).
+TICKS = "ticks"
+FIDELITIES = (*MUJOCO_FIDELITIES, TICKS)
+
+# The League of Robot Runners v3 delay model ([disturbance] lorr_*, sjrl.physics.delays):
+# which agents start a delay at a tick ("none": the model is off), and how long it lasts.
+LORR_EVENTS = ("none", "bernoulli", "poisson")
+LORR_DURATIONS = ("uniform", "gaussian")
 
 # Named robot settings: the fields each preset sets (sjrl.registry.ROBOT_PRESETS).
 # SMART gives no jerk or yaw-acceleration figure: jerk stays at the default and the yaw
@@ -64,9 +73,10 @@ class RobotParams:
     yaw_jerk_max: float | None = None
     """Yaw-jerk limit (rad/s^3); None: 2 * jerk_max / track."""
     fidelity: str = "planar"
-    """``planar`` (light: slide-slide-hinge chassis) or ``wheels`` (reference)."""
+    """``planar`` (light: slide-slide-hinge chassis), ``wheels`` (reference) or ``ticks``
+    (no MuJoCo: the grid in integer ticks, sjrl.physics.ticks)."""
     physics_dt: float | None = None
-    """MuJoCo time step (s); None: 0.01 for planar, 0.002 for wheels."""
+    """MuJoCo time step (s); None: 0.01 for planar, 0.002 for wheels (ticks has none)."""
     control_dt: float = 0.02
     """Controller period (s); an integer multiple of physics_dt."""
     merge_forward: bool = False
@@ -78,6 +88,8 @@ class RobotParams:
     wheel_margin: float = 1.25
     """Wheel-speed limit = wheel_margin * v_max / wheel_radius: room above the profile's
     top wheel speed for the tracking controller's feedback."""
+    ticks_per_action: int = 10
+    """Ticks of one action (LoRR's agentCounter); a tick lasts nominal_step / this (s)."""
 
     def __post_init__(self) -> None:
         positive = (
@@ -104,6 +116,7 @@ class RobotParams:
             raise ParamError(
                 "RobotParams", "wheel_margin", f"must be >= 1, got {self.wheel_margin!r}"
             )
+        _set_count(self, "RobotParams", "ticks_per_action", minimum=1)
         for name, base in (
             ("yaw_rate_max", self.v_max), ("yaw_acc_max", self.a_max),
             ("yaw_jerk_max", self.jerk_max),
@@ -115,10 +128,10 @@ class RobotParams:
                 raise ParamError("RobotParams", name, f"must be a positive number, got {value!r}")
         dt = self.physics_dt
         if dt is None:
-            object.__setattr__(self, "physics_dt", DEFAULT_PHYSICS_DT[self.fidelity])
+            object.__setattr__(self, "physics_dt", DEFAULT_PHYSICS_DT.get(self.fidelity))
         elif not isinstance(dt, int | float) or not math.isfinite(dt) or dt <= 0:
             raise ParamError("RobotParams", "physics_dt", f"must be a positive number, got {dt!r}")
-        ratio = self.control_dt / self.physics_dt
+        ratio = 1.0 if self.physics_dt is None else self.control_dt / self.physics_dt
         if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
             raise ParamError(
                 "RobotParams",
@@ -203,9 +216,30 @@ class DisturbanceParams:
     """Longest random stop (s), >= stop_min."""
     wheel_noise: float = 0.0
     """Relative standard deviation of the multiplicative wheel-speed noise, >= 0."""
+    # The LoRR v3 delay model (sjrl.physics.delays): delays in integer ticks, the fields of
+    # the kit's delayConfig; its defaults are the kit's.
+    lorr_event: str = "none"
+    """Who starts a delay at a tick: ``none`` (off), ``bernoulli`` (each undelayed agent
+    with probability ``lorr_p``), ``poisson`` (Poisson(N * lorr_p) undelayed agents)."""
+    lorr_p: float = 0.0
+    """pDelay, in [0, 1]."""
+    lorr_min: int = 1
+    """minDelay: shortest delay (ticks), >= 1."""
+    lorr_max: int = 1
+    """maxDelay: longest delay (ticks), >= lorr_min."""
+    lorr_duration: str = "uniform"
+    """durationModel: ``uniform`` integers in [lorr_min, lorr_max] or ``gaussian``."""
+    lorr_mean_ratio: float = 0.5
+    """gaussMeanRatio: the gaussian's mean at lorr_min + ratio * (lorr_max - lorr_min)."""
+    lorr_std_ratio: float = 0.0
+    """gaussStdRatio: the gaussian's standard deviation, ratio * (lorr_max - lorr_min)."""
+    lorr_seed: int | None = None
+    """Seed of the delays (LoRR's delayConfig seed); None: the run seed."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
+            if f.name.startswith("lorr_"):
+                continue  # checked in _check_lorr
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, numbers.Real):
                 raise ParamError("DisturbanceParams", f.name, f"must be a number, got {value!r}")
@@ -239,13 +273,73 @@ class DisturbanceParams:
                 "stop_max",
                 f"({self.stop_max}) must be >= stop_min ({self.stop_min})",
             )
+        self._check_lorr()
+
+    def _check_lorr(self) -> None:
+        """The kit's checks of a delayConfig (DelayGenerator::validate_config)."""
+        owner = "DisturbanceParams"
+        for name, choices in (("lorr_event", LORR_EVENTS), ("lorr_duration", LORR_DURATIONS)):
+            value = getattr(self, name)
+            if value not in choices:
+                raise ParamError(owner, name, f"must be one of {', '.join(choices)}, got {value!r}")
+        for name in ("lorr_p", "lorr_mean_ratio", "lorr_std_ratio"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                raise ParamError(owner, name, f"must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ParamError(owner, name, f"must be finite, got {value!r}")
+        if not 0 <= self.lorr_p <= 1:
+            raise ParamError(owner, "lorr_p", f"must be in [0, 1], got {self.lorr_p}")
+        _set_count(self, owner, "lorr_min", minimum=1)
+        _set_count(self, owner, "lorr_max", minimum=1)
+        if self.lorr_max < self.lorr_min:
+            raise ParamError(
+                owner, "lorr_max", f"({self.lorr_max}) must be >= lorr_min ({self.lorr_min})"
+            )
+        # Like the kit, the ratios are checked only where the gaussian uses them.
+        if self.lorr_duration == "gaussian":
+            if not 0 <= self.lorr_mean_ratio <= 1:
+                raise ParamError(
+                    owner, "lorr_mean_ratio", f"must be in [0, 1], got {self.lorr_mean_ratio}"
+                )
+            if self.lorr_std_ratio < 0:
+                raise ParamError(
+                    owner, "lorr_std_ratio", f"must be >= 0, got {self.lorr_std_ratio}"
+                )
+        if self.lorr_seed is not None:
+            _set_count(self, owner, "lorr_seed", minimum=0)
 
     @property
     def active(self) -> bool:
         """Whether any disturbance is switched on."""
         return (
-            self.delay_prob > 0 or self.speed_min < 1 or self.stop_rate > 0 or self.wheel_noise > 0
+            self.delay_prob > 0
+            or self.speed_min < 1
+            or self.stop_rate > 0
+            or self.wheel_noise > 0
+            or self.lorr
         )
+
+    @property
+    def lorr(self) -> bool:
+        """Whether the LoRR delay model is on."""
+        return self.lorr_event != "none"
+
+
+def _set_count(obj: Any, owner: str, name: str, minimum: int) -> None:
+    """Check that ``obj.name`` is an integer >= ``minimum`` and store it as an int: an
+    integral float (10.0: the scenario checker reads number keys as floats) becomes 10."""
+    value = getattr(obj, name)
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, numbers.Real)
+        or not float(value).is_integer()
+        or value < minimum
+    ):
+        what = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+        shown = int(value) if isinstance(value, float) and value.is_integer() else value
+        raise ParamError(owner, name, f"must be {what}, got {shown!r}")
+    object.__setattr__(obj, name, int(value))
 
 
 LEVELS: dict[str, DisturbanceParams] = {

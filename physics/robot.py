@@ -29,7 +29,7 @@ import mujoco
 import numpy as np
 
 from sjrl.grid import Map
-from sjrl.physics.params import FIDELITIES, RobotParams
+from sjrl.physics.params import MUJOCO_FIDELITIES, RobotParams
 
 MODEL_PATH = Path(str(resources.files("sjrl.models") / "diffbot.xml"))
 """The MJCF of one robot (loads on its own, with a floor): ``models/diffbot.xml`` in the
@@ -475,12 +475,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("map", nargs="?", default="warehouse_small", help="map file or name")
     ap.add_argument("-n", type=int, default=256, help="robots")
     ap.add_argument("-s", type=float, default=5.0, help="simulated seconds")
-    ap.add_argument("--fidelity", choices=FIDELITIES, action="append")
+    ap.add_argument("--fidelity", choices=MUJOCO_FIDELITIES, action="append")
     args = ap.parse_args(argv)
     from sjrl.grid import load_map
 
     map_ = load_map(args.map)
-    for fidelity in args.fidelity or FIDELITIES:
+    for fidelity in args.fidelity or MUJOCO_FIDELITIES:
         p = replace(RobotParams(), fidelity=fidelity, physics_dt=None)
         r = bench_step(map_, args.n, p, args.s)
         print(

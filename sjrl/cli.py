@@ -5,6 +5,7 @@ Commands (docs/cli.md documents every flag and the output files)::
     sjrl run [SCENARIO.toml] [flags]   run a scenario headlessly, print a summary table
     sjrl map FILE_OR_GENERATOR         print a map and its size
     sjrl validate TRACE                re-check a trace file from its content alone
+    sjrl execute PLAN [flags]          execute a trace or LoRR plan physically
     sjrl bench ...                     benchmarks (when sjrl.bench is installed)
 
 Exit codes: 0 ok, 1 trace validation failed, 2 usage or input error (one line on stderr,
@@ -26,10 +27,18 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 import sjrl
-from sjrl.errors import BaselineError, GuidanceError, MapError, ScenarioError, UsageError
-from sjrl.registry import EVAL_METHODS, LEARNED_PLANNERS, MODELS, PLANNERS
+from sjrl.errors import (
+    BaselineError,
+    GuidanceError,
+    MapError,
+    PluginError,
+    ProblemError,
+    ScenarioError,
+    UsageError,
+)
+from sjrl.registry import EVAL_METHODS, LEARNED_PLANNERS, LORR_MODELS, MODELS, PLANNERS
 
-EXIT_OK, EXIT_INVALID, EXIT_USAGE, EXIT_GATE = 0, 1, 2, 3
+EXIT_OK, EXIT_INVALID, EXIT_USAGE, EXIT_GATE, EXIT_PLUGIN = 0, 1, 2, 3, 4
 
 # The scenario `sjrl run` uses without a scenario file: the content of
 # scenarios/quickstart.toml (tests check that the two agree).
@@ -51,6 +60,21 @@ def default_scenario():
 
     scenario = parse_scenario(DEFAULT_SCENARIO, None, Path.cwd())
     return dataclasses.replace(scenario, name=DEFAULT_SCENARIO_NAME)
+
+
+def problem_scenario(path: str | Path):
+    """``sjrl run PROBLEM.json``: the embedded default scenario with ``[agents] problem``
+    set to a LoRR problem (its map, teamSize as the agent count, its v3 keys), named
+    after the file."""
+    import dataclasses
+
+    from sjrl.scenario import parse_scenario
+
+    data = {table: keys for table, keys in DEFAULT_SCENARIO.items() if table not in ("map",
+            "agents")}  # fmt: skip
+    data["agents"] = {"problem": str(path)}
+    scenario = parse_scenario(data, None, Path.cwd())
+    return dataclasses.replace(scenario, path=Path(path), name=Path(path).stem)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -78,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     _add_map(sub)
     _add_validate(sub)
+    _add_execute(sub)
     _add_compare(sub)
     _add_train(sub)
     _add_eval(sub)
@@ -99,7 +124,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         nargs="?",
         metavar="SCENARIO.toml",
         help="scenario file; without it an embedded default (the content of "
-        "scenarios/quickstart.toml: warehouse, 128 agents, r2, causal_pibt) is used",
+        "scenarios/quickstart.toml: warehouse, 128 agents, r2, causal_pibt) is used. A "
+        "League of Robot Runners problem PROBLEM.json runs as that default with [agents] "
+        "problem = PROBLEM.json: its map, teamSize agents, starts and tasks (docs/lorr.md)",
     )
     _add_overrides(p.add_argument_group("scenario overrides"))
     _add_outputs(p.add_argument_group("outputs (default: the scenario's [output] table; '' "
@@ -110,7 +137,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_overrides(g: argparse._ArgumentGroup) -> None:
-    """The flags of ``sjrl run`` that override scenario keys (Scenario.with_overrides)."""
+    """The flags of ``sjrl run`` that override scenario keys (Scenario.with_overrides and,
+    for any key, Scenario.with_settings)."""
+    _add_set(g, "e.g. robot.fidelity=ticks, disturbance.lorr_event=bernoulli or run.jobs=2")
     g.add_argument("--agents", type=int, metavar="N", help="number of agents ([agents] count)")
     _add_seed_flags(g, "e.g. --seeds 0 1 2 ([run] seeds)")
     g.add_argument("--steps", type=int, metavar="T", help="timesteps per seed ([run] steps)")
@@ -124,8 +153,9 @@ def _add_overrides(g: argparse._ArgumentGroup) -> None:
     g.add_argument(
         "--planner",
         metavar="P",
-        help=f"planner: {_either(PLANNERS)} ([planner] name); with --model alone a default "
-        "planner follows the model",
+        help=f"planner: {_either(PLANNERS)}, or a plug-in package.module:Class or the name "
+        "of an sjrl.planners entry point (docs/bring_your_own.md) ([planner] name); with "
+        "--model alone a default planner follows the model",
     )
     g.add_argument(
         "--guidance",
@@ -220,6 +250,12 @@ def _add_outputs(o: argparse._ArgumentGroup) -> None:
         metavar="PATH.rrd",
         help="physics: write the FIRST seed's rerun recording (open it with `rerun PATH.rrd`)",
     )
+    o.add_argument(
+        "--lorr",
+        metavar="PATH.json",
+        help="write the FIRST seed as a League of Robot Runners output file (PlanViz opens "
+        "it; models rotation and r2; docs/lorr.md)",
+    )
 
 
 def _add_gate(gate: argparse._ArgumentGroup) -> None:
@@ -286,9 +322,13 @@ def _add_validate(sub: argparse._SubParsersAction) -> None:
         "validate",
         help="re-check a trace file (exit 1 if it breaks a rule)",
         description="Re-check an lmapf-trace/1 file from its content alone: map, model, "
-        "every transition and collision rule, every goal event and the stated throughput.",
+        "every transition and collision rule, every goal event and the stated throughput. "
+        "A League of Robot Runners output file (with --map) is checked for its motion under "
+        "the rotation model (LoRR's rules) or --model.",
     )
-    p.add_argument("trace", metavar="TRACE", help="trace file (.json or .json.gz)")
+    p.add_argument("trace", metavar="TRACE", help="trace file (.json or .json.gz) or LoRR output")
+    p.add_argument("--map", metavar="NAME_OR_PATH", help="the map of a LoRR output file")
+    p.add_argument("--model", metavar="M", help="check under this model (same kind as the file's)")
     p.add_argument(
         "--limit",
         type=int,
@@ -298,6 +338,62 @@ def _add_validate(sub: argparse._SubParsersAction) -> None:
     )
     _add_quiet(p, "print nothing when the trace is valid (the exit code says it)")
     p.set_defaults(func=cmd_validate)
+
+
+def _add_execute(sub: argparse._SubParsersAction) -> None:
+    from sjrl.registry import DISPATCH_MODES, DISTURBANCE_LEVELS, FIDELITIES
+
+    p = sub.add_parser(
+        "execute",
+        help="execute a finished plan (lmapf-trace/1 or LoRR output) physically",
+        description="Check a plan under its model, then execute it with MuJoCo robots "
+        "through the ADG, once per seed (seeds vary the disturbances only), and print its "
+        "grid and physical figures. Physical settings: the embedded default scenario's (or "
+        "--scenario's), changed by --fidelity, --dispatch, --disturbance and --set.",
+    )
+    p.add_argument("plan", metavar="PLAN", help="an lmapf-trace/1 file (.json or .json.gz, "
+                   "e.g. from sjrl run --trace) or a LoRR output file")  # fmt: skip
+    p.add_argument(
+        "--map",
+        metavar="NAME_OR_PATH",
+        help="the plan's map: needed for LoRR output files; replaces a trace's own map",
+    )
+    p.add_argument(
+        "--model",
+        metavar="M",
+        help="check and execute under this model of the plan's kind (r2 or rotation for "
+        "rotation plans, robust or standard for vertex plans; default: the plan's)",
+    )
+    p.add_argument(
+        "--scenario",
+        metavar="SCENARIO.toml",
+        help="take the physical settings ([execution], [robot], [disturbance]) and the "
+        "seeds, window and warm-up from this scenario",
+    )
+    p.add_argument("--fidelity", metavar="F", help=f"{_either(FIDELITIES)} ([robot] fidelity)")
+    p.add_argument(
+        "--dispatch", metavar="D", help=f"{_either(DISPATCH_MODES)} ([execution] dispatch)"
+    )
+    p.add_argument(
+        "--disturbance",
+        metavar="LEVEL",
+        help=f"{_either(DISTURBANCE_LEVELS)} ([disturbance] level)",
+    )
+    _add_set(p, "a key of [execution], [robot] or [disturbance], e.g. robot.v_max=0.5 or "
+             "execution.lead=5; applied before --fidelity, --dispatch, --disturbance")  # fmt: skip
+    seeds = p.add_mutually_exclusive_group()
+    seeds.add_argument("--seed", "--seeds", dest="seeds", type=int, nargs="+", metavar="S",
+                       help="the disturbances' seeds, one run each (default 0)")  # fmt: skip
+    seeds.add_argument("--num-seeds", type=int, metavar="N", help="seeds 0..N-1")
+    p.add_argument(
+        "--steps", type=int, metavar="T", help="execute the first T timesteps (default: all)"
+    )
+    _add_time_course(p, stop=False)
+    p.add_argument("--json", metavar="PATH", help="write the execution summary as JSON")
+    p.add_argument("--poses", metavar="PATH.npz", help="write the first seed's pose log")
+    p.add_argument("--record", metavar="PATH.rrd", help="write the first seed's rerun recording")
+    _add_quiet(p, "no progress bar, no table and no 'wrote' lines")
+    p.set_defaults(func=cmd_execute)
 
 
 def _add_compare(sub: argparse._SubParsersAction) -> None:
@@ -316,8 +412,16 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
         "--pairs",
         nargs="+",
         metavar="MODEL:PLANNER",
-        default=[f"{m}:{p}" for m, p in DEFAULT_PAIRS],
-        help="models and planners to sweep (default: %(default)s)",
+        help="models and planners to sweep; a plug-in as MODEL:package.module:Class "
+        f"(default: {' '.join(f'{m}:{p}' for m, p in DEFAULT_PAIRS)}; none with --plan alone)",
+    )
+    p.add_argument(
+        "--plan",
+        action="append",
+        default=[],
+        metavar="PATH",
+        help="also execute this plan (lmapf-trace/1, or LoRR output on the scenario's map) "
+        "at every mode and level; seeds vary its disturbances only (repeatable)",
     )
     p.add_argument(
         "--modes",
@@ -333,6 +437,8 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--agents", type=int, metavar="N", help="override [agents] count")
     p.add_argument("--steps", type=int, metavar="T", help="override [run] steps")
+    _add_set(p, "e.g. robot.fidelity=ticks; the variants' own model, planner, dispatch "
+             "and level win")  # fmt: skip
     _add_seed_flags(p, "e.g. --seeds 0 1 2 ([run] seeds)")
     _add_time_course(p, stop=False)
     p.add_argument("--jobs", type=int, default=1, help="variants run in parallel processes")
@@ -367,6 +473,17 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     )
     _add_quiet(p, "no progress bar and no closing lines")
     p.set_defaults(func=cmd_train)
+
+
+def _add_set(parser: argparse._ActionsContainer, what: str) -> None:
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="TABLE.KEY=VALUE",
+        help=f"set a scenario key, as in a scenario file ({what}; repeatable; the value is "
+        "read as TOML, else as a string; applied before the other flags)",
+    )
 
 
 def _add_seed_flags(parser: argparse._ActionsContainer, example: str) -> None:
@@ -462,7 +579,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     setup = _prepare_run(scenario, args, baseline)
     out = scenario.output
     # The first seed keeps its trace when any per-run file is asked for.
-    keep_trace = any(p is not None for p in (out.trace, out.poses, out.record))
+    keep_trace = any(p is not None for p in (out.trace, out.poses, out.record, out.lorr))
     summary = runner.run_scenario(
         scenario, progress=not args.quiet, keep_trace_of_first_seed=keep_trace, setup=setup
     )
@@ -490,11 +607,17 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _run_scenario(args: argparse.Namespace):
     """The scenario of ``sjrl run`` (the file or the embedded default) with its flags."""
-    from sjrl.scenario import FLAG_KEYS, load_scenario
+    from sjrl.scenario import FLAG_KEYS, load_scenario, parse_setting
 
-    scenario = default_scenario() if args.scenario is None else load_scenario(args.scenario)
+    if args.scenario is None:
+        scenario = default_scenario()
+    elif Path(args.scenario).suffix.lower() == ".json":
+        scenario = problem_scenario(args.scenario)
+    else:
+        scenario = load_scenario(args.scenario)
     flags = {flag: getattr(args, flag) for flag in FLAG_KEYS if flag != "seeds"}
-    return scenario.with_overrides(seeds=_seeds(args), **flags)
+    settings = [parse_setting(text) for text in args.set]
+    return scenario.with_settings(settings).with_overrides(seeds=_seeds(args), **flags)
 
 
 def _read_baseline(args: argparse.Namespace) -> dict[str, Any] | None:
@@ -528,6 +651,9 @@ def _prepare_run(scenario, args: argparse.Namespace, baseline: dict[str, Any] | 
             raise UsageError(f"--baseline {args.baseline}: {reason}")
     if scenario.execution.mode != "physics" and (scenario.output.poses or scenario.output.record):
         raise UsageError('--poses and --record need [execution] mode = "physics"')
+    if scenario.output.lorr is not None and scenario.model not in LORR_MODELS:
+        raise UsageError(f"--lorr: a LoRR output file holds rotation plans (MAPF_T); run "
+                         f"--model {' or '.join(LORR_MODELS)}, not {scenario.model}")  # fmt: skip
     return setup
 
 
@@ -559,30 +685,88 @@ def _write_run_outputs(scenario, setup, summary: dict[str, Any]) -> list[tuple[s
                  f"{summary['agents']} agents")  # fmt: skip
         path = plot_timeline(series, summary["time_course"]["window"], title, out.timeline)
         written.append(("timeline", path))
+    if out.lorr is not None:
+        from sjrl.lorr import write_document
+
+        written.append(("LoRR output", write_document(first["lorr"], out.lorr)))
     # The executor wrote these while it ran.
     written += [(what, getattr(out, what)) for what in ("poses", "record") if getattr(out, what)]
     return written
 
 
+def cmd_execute(args: argparse.Namespace) -> int:
+    from sjrl import execute
+    from sjrl.scenario import load_scenario, parse_setting
+
+    settings = [parse_setting(text, execute.PHYSICS_TABLES) for text in args.set]
+    for flag, table, key, value in (
+        ("--fidelity", "robot", "fidelity", args.fidelity),
+        ("--dispatch", "execution", "dispatch", args.dispatch),
+        ("--disturbance", "disturbance", "level", args.disturbance),
+    ):
+        if value is not None:
+            settings.append((f"{flag} {value}", table, key, value))
+    base = default_scenario() if args.scenario is None else load_scenario(args.scenario)
+    seeds = _seeds(args)
+    if seeds is None and args.scenario is None:
+        seeds = [0]  # one run, not the default scenario's three seeds
+    outputs = {"summary": args.json, "poses": args.poses, "record": args.record}
+    for path in outputs.values():
+        if path:
+            _check_writable(Path(path))
+    with _input_stage():
+        plan = execute.load_plan(args.plan, args.map, args.model)
+    try:
+        scenario = execute.plan_scenario(base, plan, settings, seeds, args.steps, args.window,
+                                         args.warmup)  # fmt: skip
+    except ScenarioError as err:
+        if err.table == "run" and err.key in ("steps", "seeds", "window", "warmup"):
+            raise UsageError(f"--{err.key}: {err.reason}") from None
+        raise
+    summary = execute.run_plan(
+        plan,
+        scenario,
+        progress=not args.quiet,
+        poses_path=Path(args.poses) if args.poses else None,
+        record_path=Path(args.record) if args.record else None,
+    )
+    if args.json:
+        _write_json(Path(args.json), summary)
+    if not args.quiet:
+        print(execute.format_summary(summary))
+        for what, path in outputs.items():
+            if path:
+                print(f"wrote {what}: {path}")
+    return EXIT_OK
+
+
 def cmd_compare(args: argparse.Namespace) -> int:
     from sjrl import compare
-    from sjrl.scenario import load_scenario
+    from sjrl.scenario import load_scenario, parse_setting
 
     if args.jobs < 1:
         raise UsageError(f"--jobs: must be a positive integer, got {args.jobs}")
-    scenario = load_scenario(args.scenario).with_overrides(
+    settings = [parse_setting(text) for text in args.set]
+    scenario = load_scenario(args.scenario).with_settings(settings).with_overrides(
         agents=args.agents, steps=args.steps, seeds=_seeds(args), window=args.window,
         warmup=args.warmup,
     )  # fmt: skip
-    pairs = tuple(compare.parse_pair(text) for text in args.pairs)
+    if args.pairs is None:  # the default pairs, unless only plans are compared
+        pairs = () if args.plan else compare.DEFAULT_PAIRS
+    else:
+        pairs = tuple(compare.parse_pair(text) for text in args.pairs)
     sweep = compare.variants(scenario, pairs, tuple(args.modes), tuple(args.levels))
+    with _input_stage():
+        plans = [compare.load_plan(path, scenario) for path in args.plan]
+    sweep += compare.plan_variants(scenario, plans, tuple(args.modes), tuple(args.levels))
     for path in (args.json, args.png):
         if path is not None:
             _check_writable(Path(path))
     with _input_stage():
         from sjrl import runner
 
-        runner.prepare(sweep[0], warm_up=False)  # bad maps and too many agents fail here
+        if pairs:  # bad maps and too many agents fail here
+            runner.prepare(sweep[0], warm_up=False)
     document = compare.run_compare(scenario, sweep, jobs=args.jobs, progress=not args.quiet)
     if not args.quiet:
         print(compare.format_table(document))
@@ -694,16 +878,18 @@ def cmd_map(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from sjrl.trace import read_trace
+    from sjrl.execute import LORR_FORMAT, read_plan
     from sjrl.validate import trace_violations
 
     if args.limit < 1:
         raise UsageError(f"--limit: must be a positive integer, got {args.limit}")
     with _input_stage():
-        trace = read_trace(args.trace)
+        trace = read_plan(args.trace, args.map, args.model)
+    # LoRR's task rules are its scheduler's (docs/lorr.md): only the motion is sjrl's to check.
+    tasks = trace.get("source_format") != LORR_FORMAT
     # One more than printed, so that "and more" is honest.
     try:
-        violations = trace_violations(trace, limit=args.limit + 1)
+        violations = trace_violations(trace, limit=args.limit + 1, tasks=tasks)
     except (TypeError, KeyError, IndexError) as err:
         # Content of the wrong type or out of range that the checker did not anticipate:
         # the trace is invalid either way, and a CI job needs exit 1, not a traceback.
@@ -784,8 +970,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(f"unrecognized arguments: {flags} (see 'sjrl {args.command} --help')")
     try:
         return int(args.func(args))
-    except (UsageError, ScenarioError, MapError, GuidanceError, BaselineError) as err:
+    except (UsageError, ScenarioError, MapError, GuidanceError, BaselineError, ProblemError) as err:
         return _fail(str(err))
+    except PluginError as err:
+        return _fail(str(err), code=EXIT_PLUGIN)
     except OSError as err:
         # Files that cannot be read or written: the environment, not a bug.
         where = f": {err.filename}" if err.filename else ""
@@ -804,8 +992,8 @@ def _input_stage():
 
     try:
         yield
-    except (ScenarioError, MapError, GuidanceError):
-        raise  # already input errors, reported by main()
+    except (ScenarioError, MapError, GuidanceError, PluginError):
+        raise  # already reported by main()
     except ValueError as err:
         raise UsageError(str(err)) from None
 

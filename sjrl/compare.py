@@ -5,18 +5,28 @@ disturbance level; a table, a JSON document and a PNG with physical throughput a
 minimum clearance against the disturbance level, one line per model and mode. The
 question it answers: what do the robust constraint (r2, robust) and the ADG buy once
 plans run on differential-drive robots that are delayed, slowed and stopped?
+
+Finished plans (``--plan``: an lmapf-trace/1 or LoRR output file) join the sweep as
+variants of their own: each is executed by sjrl.execute under the scenario's physical
+settings at every dispatch mode and level, its seeds varying the disturbances only.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sjrl.errors import ScenarioError
+from sjrl.planners.plugin import is_known, planner_models
 from sjrl.pool import map_units
-from sjrl.registry import DISPATCH_MODES, DISTURBANCE_LEVELS, PLANNERS, default_planner
+from sjrl.registry import DISPATCH_MODES, DISTURBANCE_LEVELS, default_planner
 from sjrl.scenario import Scenario
+
+if TYPE_CHECKING:  # sjrl.execute loads the runner: only when plans are compared
+    from sjrl import execute
 
 # The seed paper's model with its planner, the standard model with PIBT, and the two
 # ablation models that keep one of r2's two ingredients each.
@@ -40,11 +50,16 @@ COLUMNS = (
 
 
 def parse_pair(text: str) -> tuple[str, str]:
-    """``MODEL:PLANNER`` (or ``MODEL`` for its default planner) -> (model, planner)."""
+    """``MODEL:PLANNER`` (or ``MODEL`` for its default planner) -> (model, planner); the
+    planner may be a plug-in, ``MODEL:package.module:Class`` (split at the first colon)."""
     model, _, planner = text.partition(":")
     if not planner:
         planner = default_planner(model)
-    if planner not in PLANNERS or model not in PLANNERS[planner]:
+    try:
+        models = planner_models(planner) if is_known(planner) else ()
+    except ValueError as err:  # a plug-in that does not load
+        raise ScenarioError(f"--pairs: {text!r}: {err}") from None
+    if model not in models:
         raise ScenarioError(f"--pairs: {text!r} is not a MODEL:PLANNER pair a planner supports")
     return model, planner
 
@@ -56,14 +71,7 @@ def variants(
     levels: tuple[str, ...] = DEFAULT_LEVELS,
 ) -> list[Scenario]:
     """The physical scenarios of the sweep, in table order."""
-    for name in levels:
-        if name not in DISTURBANCE_LEVELS:
-            raise ScenarioError(
-                f"--levels: unknown level {name!r} ({', '.join(DISTURBANCE_LEVELS)})"
-            )
-    for mode in modes:
-        if mode not in DISPATCH_MODES:
-            raise ScenarioError(f"--modes: unknown mode {mode!r} ({', '.join(DISPATCH_MODES)})")
+    _check_sweep(modes, levels)
     out = []
     for model, planner in pairs:
         for mode in modes:
@@ -88,9 +96,61 @@ def variants(
     return out
 
 
-def _run_variant(scenario: Scenario) -> dict[str, Any]:
+def _check_sweep(modes: tuple[str, ...], levels: tuple[str, ...]) -> None:
+    for name in levels:
+        if name not in DISTURBANCE_LEVELS:
+            raise ScenarioError(
+                f"--levels: unknown level {name!r} ({', '.join(DISTURBANCE_LEVELS)})"
+            )
+    for mode in modes:
+        if mode not in DISPATCH_MODES:
+            raise ScenarioError(f"--modes: unknown mode {mode!r} ({', '.join(DISPATCH_MODES)})")
+
+
+@dataclass(frozen=True)
+class PlanVariant:
+    """A finished plan, executed under ``scenario`` (from sjrl.execute.plan_scenario:
+    the comparison's physical settings at one dispatch mode and disturbance level)."""
+
+    plan: execute.Plan
+    scenario: Scenario
+
+
+def load_plan(path: str | Path, scenario: Scenario) -> execute.Plan:
+    """A checked plan for the sweep; a LoRR output file is read on the scenario's map."""
+    from sjrl import execute
+
+    return execute.load_plan(path, default_map=scenario.map.spec())
+
+
+def plan_variants(
+    scenario: Scenario,
+    plans: list[execute.Plan],
+    modes: tuple[str, ...] = DISPATCH_MODES,
+    levels: tuple[str, ...] = DEFAULT_LEVELS,
+) -> list[PlanVariant]:
+    """Every plan at every dispatch mode and level, in table order, under the scenario's
+    robot, disturbance overrides, lead, seeds, window and warm-up."""
+    from sjrl import execute
+
+    _check_sweep(modes, levels)
+    return [
+        PlanVariant(plan, execute.plan_scenario(scenario, plan, [
+            ("--modes", "execution", "dispatch", mode),
+            ("--levels", "disturbance", "level", name),
+        ]))
+        for plan in plans
+        for mode in modes
+        for name in levels
+    ]  # fmt: skip
+
+
+def _run_variant(variant: Scenario | PlanVariant) -> dict[str, Any]:
+    if isinstance(variant, PlanVariant):
+        return _run_plan_variant(variant)
     from sjrl import runner
 
+    scenario = variant
     summary = runner.summary_json(runner.run_scenario(scenario, jobs=1))
     return {
         "model": scenario.model,
@@ -104,8 +164,28 @@ def _run_variant(scenario: Scenario) -> dict[str, Any]:
     }
 
 
+def _run_plan_variant(variant: PlanVariant) -> dict[str, Any]:
+    from sjrl import execute
+
+    plan, scenario = variant.plan, variant.scenario
+    summary = execute.run_plan(plan, scenario)
+    return {
+        "model": plan.model,
+        "planner": f"plan:{Path(plan.source).name}",
+        "plan": plan.source,
+        "agents": plan.num_agents,
+        "steps": scenario.run.steps,
+        "dispatch": scenario.execution.dispatch,
+        "level": scenario.disturbance.level,
+        "physical": summary["physical"],
+        "grid_throughput": summary["throughput"],
+        "grid_steady_throughput": summary["steady_throughput"],
+        "grid_time_course": summary["time_course"],
+    }
+
+
 def run_compare(
-    scenario: Scenario, sweep: list[Scenario], jobs: int = 1, progress: bool = False
+    scenario: Scenario, sweep: list[Scenario | PlanVariant], jobs: int = 1, progress: bool = False
 ) -> dict[str, Any]:
     """Run every variant (in ``jobs`` processes) and return the comparison document."""
     results = map_units(_run_variant, sweep, jobs, progress, desc="compare", unit="run")
@@ -122,8 +202,11 @@ def run_compare(
 
 
 def _mean(variant: dict[str, Any], key: str) -> float:
+    """The variant's mean of ``key``; NaN for a figure its fidelity does not measure (the
+    ticks fidelity has no geometry: clearance, contacts)."""
     value = variant["physical"][key] if key in variant["physical"] else variant[key]
-    return float(value["mean"]) if isinstance(value, dict) else float(value)
+    value = value["mean"] if isinstance(value, dict) else value
+    return math.nan if value is None else float(value)
 
 
 def format_table(document: dict[str, Any]) -> str:

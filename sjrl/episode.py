@@ -4,7 +4,9 @@ Every run of the discrete world goes through :class:`Episode`: each seed of ``sj
 (on the grid, and under physics as the executor's planning step), the bench timings, the
 scoring of guidance graphs in CMA-ES and SERL, the training rollouts and the branches of
 the headroom oracle. A timestep is: ask the planner (with the caller's proposals, if any),
-time it, commit the joint move to the world (which checks it against the model).
+time it, commit the joint move to the world (which checks it against the model). A
+plug-in planner's illegal move is reported with its name, the timestep and the agents
+(sjrl.planners.plugin).
 """
 
 from __future__ import annotations
@@ -14,9 +16,10 @@ from collections.abc import Callable
 
 import numpy as np
 
+from sjrl.errors import IllegalMove
 from sjrl.grid import Map
 from sjrl.guidance import HeuristicTable
-from sjrl.planners import Planner, make_planner
+from sjrl.planners import Planner, PluginPlanner, make_planner
 from sjrl.planners.online import OnlineGuidance
 from sjrl.world import World
 
@@ -31,7 +34,7 @@ class Episode:
     """``world`` driven by ``planner``. ``plan_s`` and ``world_s`` hold, per timestep run
     here, the seconds spent in ``planner.plan`` and in ``world.step``."""
 
-    def __init__(self, world: World, planner: Planner) -> None:
+    def __init__(self, world: World, planner: Planner | PluginPlanner) -> None:
         self.world, self.planner = world, planner
         self.plan_s: list[float] = []
         self.world_s: list[float] = []
@@ -52,10 +55,11 @@ class Episode:
         restart_after: int = 0,
         starts: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> Episode:
-        """A fresh world of ``agents`` agents and the planner called ``planner``, both
-        seeded with ``seed`` (``policy``: a learned planner's agent policy; ``online``:
-        online guidance; ``restart_after``: random restarts of stuck agents; ``tasks``
-        and ``starts`` as for :class:`~sjrl.world.World`)."""
+        """A fresh world of ``agents`` agents and the planner called ``planner`` (a
+        built-in's name or a plug-in's), both seeded with ``seed`` (``policy``: a learned
+        planner's agent policy; ``online``: online guidance; ``restart_after``: random
+        restarts of stuck agents; ``tasks`` and ``starts`` as for
+        :class:`~sjrl.world.World`)."""
         world = World(map_, model, agents, seed, tasks, starts)
         made = make_planner(planner, world, heuristic, guidance, seed, policy, online,
                             restart_after)  # fmt: skip
@@ -66,7 +70,12 @@ class Episode:
         t0 = time.perf_counter()
         actions = self.planner.plan(self.world, proposals)
         t1 = time.perf_counter()
-        arrived = self.world.step(actions)
+        try:
+            arrived = self.world.step(actions)
+        except IllegalMove as err:
+            if isinstance(self.planner, PluginPlanner):
+                raise self.planner.illegal_move(self.world.t, err) from None
+            raise
         self.plan_s.append(t1 - t0)
         self.world_s.append(time.perf_counter() - t1)
         return arrived

@@ -31,8 +31,19 @@ class BaselineError(ValueError):
     """A baseline file that cannot be read, or belongs to another configuration."""
 
 
+class ProblemError(ValueError):
+    """A League of Robot Runners problem or output file that cannot be used (sjrl.lorr);
+    the message names the file, and the key or line."""
+
+
 class IllegalMove(ValueError):
     """A joint move that breaks a rule of the model."""
+
+
+class PluginError(IllegalMove):
+    """A plug-in planner's joint move that the world refused, or actions it cannot take:
+    the plug-in's fault, not sjrl's, so the command line reports it in one line (exit 4)
+    naming the plug-in, the timestep and the agents."""
 
 
 class ParamError(ValueError):

@@ -11,7 +11,15 @@ from __future__ import annotations
 from dataclasses import fields
 
 from sjrl import kinematics
-from sjrl.physics.params import FIDELITIES, LEVELS, PRESETS, DisturbanceParams, RobotParams
+from sjrl.physics.params import (
+    FIDELITIES,
+    LEVELS,
+    LORR_DURATIONS,
+    LORR_EVENTS,
+    PRESETS,
+    DisturbanceParams,
+    RobotParams,
+)
 
 MODELS = tuple(kinematics.MODELS)
 DEFAULT_MODEL = "r2"
@@ -35,6 +43,9 @@ LEARNED_PLANNERS = ("sarl", "serl", "sjrl", "cmaes")
 # shields of the ablation, which run such a policy with a checkpoint of their own.
 SHIELDS = ("causal_pibt", "nvcs", "nacs")
 CHECKPOINT_PLANNERS = (*LEARNED_PLANNERS, "nvcs", "nacs")
+# The entry-point group of plug-in planners (sjrl.planners.plugin): an entry point
+# `name = "package.module:Class"` in it makes `--planner name` run that class.
+PLANNER_ENTRY_POINTS = "sjrl.planners"
 # The agent policy's reward ([train] reward): own + mean of the 5x5 view (the seed's), or own.
 REWARDS = ("shared", "own")
 # `sjrl eval`'s methods: NORL (causal_pibt without a checkpoint) and the learned planners.
@@ -46,19 +57,30 @@ VERDICTS = ("ok", "livelock", "gridlock")
 GUIDANCE_NAMED = ("uniform", "expert")
 EXECUTION_MODES = ("grid", "physics")
 DISPATCH_MODES = ("adg", "timed")
+# League of Robot Runners files (sjrl.lorr, docs/lorr.md): the kit versions read and
+# written ("2023": the 2023 start kit; "2026": the current v3 kit, "2026 LoRR"), the 2023
+# task assignment strategies sjrl runs, and the models whose runs a LoRR output file holds
+# (its actionModel MAPF_T has rotations).
+LORR_VERSIONS = ("2023", "2026")
+LORR_STRATEGIES = ("roundrobin", "greedy")
+LORR_MODELS = ("rotation", "r2")
 
 ROBOT_PRESETS = tuple(PRESETS)
-# (FIDELITIES comes from sjrl.physics.params: the fidelities with their physics steps.)
+# (FIDELITIES comes from sjrl.physics.params: the MuJoCo fidelities with their physics
+# steps, and ticks. So do LORR_EVENTS and LORR_DURATIONS, the LoRR delay model's names.)
 DISTURBANCE_LEVELS = tuple(LEVELS)
 # [robot] and [disturbance] keys that override a preset's or level's numbers: the numeric
-# fields of the parameter dataclasses (the robot's fidelity and merge flag are keys of
-# their own; wheel_margin is an internal margin, not a scenario key).
+# fields of the parameter dataclasses (the robot's fidelity and merge flag and the LoRR
+# delay models are keys of their own; wheel_margin is an internal margin, not a scenario
+# key).
 ROBOT_NUMBERS = tuple(
     f.name
     for f in fields(RobotParams)
     if f.name not in ("fidelity", "merge_forward", "wheel_margin")
 )
-DISTURBANCE_NUMBERS = tuple(f.name for f in fields(DisturbanceParams))
+DISTURBANCE_NUMBERS = tuple(
+    f.name for f in fields(DisturbanceParams) if f.name not in ("lorr_event", "lorr_duration")
+)
 
 
 def default_planner(model: str | None) -> str:
@@ -77,8 +99,14 @@ __all__ = [
     "FIDELITIES",
     "GUIDANCE_NAMED",
     "LEARNED_PLANNERS",
+    "LORR_DURATIONS",
+    "LORR_EVENTS",
+    "LORR_MODELS",
+    "LORR_STRATEGIES",
+    "LORR_VERSIONS",
     "MODELS",
     "PLANNERS",
+    "PLANNER_ENTRY_POINTS",
     "REWARDS",
     "ROBOT_NUMBERS",
     "ROBOT_PRESETS",

@@ -74,6 +74,7 @@ class Setup:
     heuristic_cached: bool
     prepare_s: float = 0.0
     policy: Any = None  # the trained agent policy of a learned planner, if it has one
+    problem: Any = None  # the LoRR problem of [agents] problem (sjrl.lorr.Problem), if any
 
 
 def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
@@ -86,6 +87,7 @@ def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
     start = time.perf_counter()
     grid_map = load_map(scenario.map.spec())
     check_agents_fit(scenario, grid_map.num_vertices)
+    problem = _problem(scenario, grid_map)
     guidance = resolve_guidance(scenario.planner.guidance, grid_map, scenario.model)
     guidance_source = str(scenario.planner.guidance)
     policy = None
@@ -101,7 +103,7 @@ def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
     heuristic = HeuristicTable(grid_map, guidance, rotations, cache_dir=cache_dir())
     heuristic_s = heuristic.build_seconds
     if warm_up:
-        _warm_up(scenario, grid_map, guidance, heuristic, policy)
+        _warm_up(scenario, grid_map, guidance, heuristic, policy, problem)
     return Setup(
         map=grid_map,
         guidance=guidance,
@@ -111,7 +113,20 @@ def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
         heuristic_cached=heuristic.from_cache,
         prepare_s=time.perf_counter() - start,
         policy=policy,
+        problem=problem,
     )
+
+
+def _problem(scenario: Scenario, grid_map: Map):
+    """The LoRR problem of ``[agents] problem`` on the scenario's map, its starts checked
+    for ``[agents] count`` agents; None without one. ProblemError for a bad problem."""
+    if scenario.agents.problem is None:
+        return None
+    from sjrl.lorr import load_problem
+
+    problem = load_problem(scenario.agents.problem, grid_map)
+    problem.start_states(scenario.agents.count)
+    return problem
 
 
 def resolve_guidance(spec: str | Path, grid_map: Map, model: str) -> np.ndarray:
@@ -132,18 +147,26 @@ def resolve_guidance(spec: str | Path, grid_map: Map, model: str) -> np.ndarray:
     return graph
 
 
-def _warm_up(scenario: Scenario, grid_map: Map, guidance: np.ndarray, heuristic, policy) -> None:
+def _warm_up(
+    scenario: Scenario, grid_map: Map, guidance: np.ndarray, heuristic, policy, problem=None
+) -> None:
     """Plan one throwaway timestep so that loading numba's compiled planners (~0.3 s)
     is not billed to the first seed's planner time. Touches no state a run uses."""
-    _episode(scenario, grid_map, heuristic, guidance, policy, seed=0).step()
+    _episode(scenario, grid_map, heuristic, guidance, policy, seed=0, problem=problem).step()
 
 
-def _episode(scenario: Scenario, grid_map: Map, heuristic, guidance, policy, seed: int) -> Episode:
-    """The scenario's world and planner for one seed."""
+def _episode(
+    scenario: Scenario, grid_map: Map, heuristic, guidance, policy, seed: int, problem=None
+) -> Episode:
+    """The scenario's world and planner for one seed (``problem``: a LoRR problem's
+    starts and task assignment)."""
     agents, planner = scenario.agents, scenario.planner
+    tasks, starts = agents.tasks, None
+    if problem is not None:
+        tasks, starts = problem.goal_factory(agents.count), problem.start_states(agents.count)
     return Episode.start(grid_map, scenario.model, agents.count, seed, planner.name, heuristic,
-                         guidance, policy, agents.tasks, planner.online,
-                         planner.restart_after)  # fmt: skip
+                         guidance, policy, tasks, planner.online, planner.restart_after,
+                         starts)  # fmt: skip
 
 
 def run_seed(
@@ -174,7 +197,8 @@ def run_seed(
         heuristic_before, cached = 0.0, setup.heuristic_cached
     else:
         heuristic_before, cached = setup.heuristic.build_seconds, True
-    episode = _episode(scenario, setup.map, setup.heuristic, setup.guidance, setup.policy, seed)
+    episode = _episode(scenario, setup.map, setup.heuristic, setup.guidance, setup.policy, seed,
+                       setup.problem)  # fmt: skip
     world, run = episode.world, scenario.run
 
     def plan_step() -> np.ndarray:
@@ -225,8 +249,24 @@ def run_seed(
         result["physical"] = physical
     if keep_trace:
         result["trace"] = world.to_trace()
+    if keep_trace and scenario.output.lorr is not None:
+        result["lorr"] = _lorr_document(scenario, setup, episode, physical)
     result["wall_s"] = time.perf_counter() - start
     return result
+
+
+def _lorr_document(scenario: Scenario, setup: Setup, episode: Episode, physical) -> dict:
+    """The seed as a LoRR output document (sjrl.lorr): a 2026 file counts
+    ``[robot] ticks_per_action`` ticks per action (a v3 problem's agentCounter), the clock
+    of a physical run's LoRR delays (``delay_intervals``); a 2023 file one per timestep."""
+    from sjrl.lorr import V2023, default_version, output_document
+
+    delays = None if physical is None else physical.get("delay_intervals")
+    version = default_version(setup.problem, delays)
+    ticks = 1 if version == V2023 else scenario.robot.params().ticks_per_action
+    return output_document(episode.world, setup.problem, planner_times=episode.plan_s,
+                           delay_intervals=delays, version=version,
+                           ticks_per_action=ticks)  # fmt: skip
 
 
 def _after_step(run, on_step: Callable[[], None] | None):
@@ -331,7 +371,7 @@ def describe(scenario: Scenario, setup: Setup) -> dict[str, Any]:
         "planner": scenario.planner.name,
         "guidance": setup.guidance_source,
         "guidance_digest": cost_digest(setup.guidance),
-        "tasks": str(scenario.agents.tasks),
+        "tasks": str(scenario.agents.problem or scenario.agents.tasks),
         "agents": scenario.agents.count,
         "steps": scenario.run.steps,
         "seeds": list(scenario.run.seeds),
@@ -357,8 +397,17 @@ def _summarize(
         summary["robot"] = scenario.to_dict()["robot"]
         summary["disturbance"] = scenario.to_dict()["disturbance"]
         physical = [r["physical"] for r in results]
-        summary["physical"] = {key: _over_seeds([p[key] for p in physical]) for key in physical[0]}
+        summary["physical"] = {
+            key: _over_seeds([p[key] for p in physical])
+            for key in physical[0]
+            if key not in PER_SEED_ONLY
+        }
     return summary
+
+
+# Physical results that stay in each seed's result (``first_seed``: what a LoRR output
+# writes), not in the summary: per-robot lists, no figures to average.
+PER_SEED_ONLY = ("delay_intervals",)
 
 
 def _over_seeds(values: list[Any]) -> Any:
@@ -473,12 +522,19 @@ def format_physical(summary: dict[str, Any]) -> str:
     """The physical-execution part of the `sjrl run` table (mean ± std over seeds)."""
     phys = summary["physical"]
     ex, robot, dist = summary["execution"], summary["robot"], summary["disturbance"]
+    lorr = ""
+    if dist.get("lorr_event", "none") != "none":
+        lorr = (f" + LoRR delays ({dist['lorr_event']}, p {dist['lorr_p']}, "
+                f"{dist['lorr_min']:g}-{dist['lorr_max']:g} ticks)")  # fmt: skip
     lines = [
         f"physics: {robot['fidelity']} robots ({robot['preset']}), dispatch {ex['dispatch']}, "
-        f"lead {ex['lead']}, disturbance {dist['level']}"
+        f"lead {ex['lead']}, disturbance {dist['level']}{lorr}"
     ]
     for key, title, fmt in PHYSICAL_COLUMNS:
         value = phys[key]
+        if value is None:  # a figure the fidelity cannot measure (ticks: no geometry)
+            lines.append(f"  {title:>20}: n/a")
+            continue
         lines.append(f"  {title:>20}: {fmt.format(value['mean'])} ± {fmt.format(value['std'])}")
     windows = " ".join(f"{w:.1f}" for w in phys["goals_per_min_windows"]["mean"])
     window = summary["time_course"]["window"]

@@ -20,11 +20,13 @@ from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from sjrl.errors import ParamError, ScenarioError
+from sjrl.errors import ParamError, ProblemError, ScenarioError
 from sjrl.grid import GENERATOR_NAMES, shipped_maps
+from sjrl.lorr import read_header
 from sjrl.physics.params import DisturbanceParams, RobotParams, level
 from sjrl.planners.online import DEFAULT_WEIGHT as ONLINE_WEIGHT
 from sjrl.planners.online import OnlineGuidance
+from sjrl.planners.plugin import is_known, is_plugin, planner_models, planner_names
 from sjrl.registry import (
     CHECKPOINT_PLANNERS,
     DEFAULT_MODEL,
@@ -35,8 +37,9 @@ from sjrl.registry import (
     FIDELITIES,
     GUIDANCE_NAMED,
     LEARNED_PLANNERS,
+    LORR_DURATIONS,
+    LORR_EVENTS,
     MODELS,
-    PLANNERS,
     REWARDS,
     ROBOT_NUMBERS,
     ROBOT_PRESETS,
@@ -237,11 +240,16 @@ class MapSpec:
 
 @dataclass(frozen=True)
 class AgentsSpec:
-    """How many agents, and where their lifelong goals come from."""
+    """How many agents, and where their lifelong goals come from: the uniform stream, a
+    task file, or a League of Robot Runners problem (``problem``: its starts and task
+    assignment, sjrl.lorr; :func:`_with_problem` fills in its map, its teamSize as
+    ``count`` and its v3 keys where the scenario leaves them out)."""
 
     count: int
     # "uniform" (the seeded uniform stream) or the resolved path of a task file.
     tasks: str | Path = _reads(_tasks, TASKS_UNIFORM)
+    # The resolved path of a LoRR problem JSON (docs/lorr.md), or None.
+    problem: Path | None = _reads(_optional_path)
 
     def __post_init__(self) -> None:
         _positive_int(self.count, "agents", "count")
@@ -253,11 +261,61 @@ class AgentsSpec:
                 table="agents",
                 key="tasks",
             )
+        if self.problem is not None:
+            if not isinstance(self.problem, Path):
+                raise ScenarioError(f"must be a path, got {_show(self.problem)}", table="agents",
+                                    key="problem")  # fmt: skip
+            _existing_file(self.problem, "agents", "problem", "LoRR problem file")
+            if self.tasks != TASKS_UNIFORM:
+                raise ScenarioError("a LoRR problem brings its own tasks; give tasks or "
+                                    "problem, not both", table="agents", key="tasks")  # fmt: skip
+
+
+def _with_problem(tables: dict[str, Mapping[str, Any]], base_dir: Path):
+    """The tables with what ``[agents] problem`` (a LoRR problem JSON) says filled in where
+    the scenario is silent: ``[map] file`` (its mapFile), ``[agents] count`` (teamSize)
+    and, for a v3 problem, ``[robot] ticks_per_action`` (agentCounter) and the
+    ``[disturbance] lorr_*`` keys (delayConfig)."""
+    value = tables["agents"].get("problem")
+    if value is None or not _string(value, "agents", "problem"):
+        return tables
+    try:
+        header = read_header(base_dir / value)
+    except ProblemError as err:
+        raise ScenarioError(str(err), table="agents", key="problem") from None
+    filled = {name: dict(table) for name, table in tables.items()}
+    if not filled["map"]:
+        filled["map"] = {"file": str(header.map_file.resolve())}
+    filled["agents"].setdefault("count", header.team_size)
+    for table, keys in header.scenario_keys().items():
+        for key, given in keys.items():
+            if key not in TABLES[table]:
+                raise ScenarioError(f"the problem sets [{table}] {key}, which this sjrl does not "
+                                    "know", table="agents", key="problem")  # fmt: skip
+            filled[table].setdefault(key, given)
+    return filled
+
+
+def _planner_name(value: Any) -> None:
+    """A built-in planner's name, or a plug-in that loads (sjrl.planners.plugin)."""
+    value = _string(value, "planner", "name")
+    if not is_known(value):
+        raise ScenarioError(
+            f"must be one of {', '.join(planner_names())} or a plug-in package.module:Class, "
+            f"got {_show(value)}",
+            table="planner",
+            key="name",
+        )
+    try:
+        planner_models(value)  # imports and checks a plug-in
+    except ValueError as err:
+        raise ScenarioError(str(err), table="planner", key="name") from None
 
 
 @dataclass(frozen=True)
 class PlannerSpec:
-    """The planner, its guidance graph and (for learned planners) its checkpoint."""
+    """The planner (a built-in's name or a plug-in's ``package.module:Class``), its
+    guidance graph and (for learned planners) its checkpoint."""
 
     name: str = "causal_pibt"
     # "uniform", "expert", the resolved path of a .npy array w[V, 5], or of a checkpoint
@@ -276,7 +334,7 @@ class PlannerSpec:
     restart_after: int = 0
 
     def __post_init__(self) -> None:
-        _choice(self.name, tuple(PLANNERS), "planner", "name")
+        _planner_name(self.name)
         if isinstance(self.guidance, Path):
             if self.guidance.suffix == ".npy":
                 _existing_file(self.guidance, "planner", "guidance", "guidance file")
@@ -302,6 +360,10 @@ class PlannerSpec:
         for key in ("online_guidance", "restart_after"):
             _non_negative_int(getattr(self, key), "planner", key, " (0: off)")
         _numbers({"online_guidance_weight": self.online_guidance_weight}, "planner")
+        for key in ("online_guidance", "restart_after"):
+            if is_plugin(self.name) and getattr(self, key):
+                raise ScenarioError(f"must be 0 for a plug-in planner, got {getattr(self, key)}",
+                                    table="planner", key=key)  # fmt: skip
         if self.checkpoint is not None:
             if self.name not in CHECKPOINT_PLANNERS:
                 raise ScenarioError(
@@ -438,19 +500,29 @@ class RobotSpec:
 
 @dataclass(frozen=True)
 class DisturbanceSpec:
-    """Seeded disturbances of physical execution: a named level and per-field overrides."""
+    """Seeded disturbances of physical execution: a named level, the LoRR delay model's
+    event and duration models (None: the defaults, off and uniform) and per-field number
+    overrides."""
 
     level: str = "none"
+    lorr_event: str | None = None
+    lorr_duration: str | None = None
     overrides: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         _choice(self.level, DISTURBANCE_LEVELS, "disturbance", "level")
+        if self.lorr_event is not None:
+            _choice(self.lorr_event, LORR_EVENTS, "disturbance", "lorr_event")
+        if self.lorr_duration is not None:
+            _choice(self.lorr_duration, LORR_DURATIONS, "disturbance", "lorr_duration")
         _numbers(dict(self.overrides), "disturbance")
 
     def params(self) -> DisturbanceParams:
         """The level's DisturbanceParams with the overrides (relations fail here)."""
+        models = {"lorr_event": self.lorr_event, "lorr_duration": self.lorr_duration}
+        given = {key: value for key, value in models.items() if value is not None}
         with _as_scenario_error("disturbance"):
-            return dataclasses.replace(level(self.level), **dict(self.overrides))
+            return dataclasses.replace(level(self.level), **given, **dict(self.overrides))
 
 
 @contextlib.contextmanager
@@ -512,6 +584,7 @@ class OutputSpec:
     poses: Path | None = _reads(_optional_path)  # physics: pose log .npz
     record: Path | None = _reads(_optional_path)  # physics: rerun recording .rrd
     timeline: Path | None = _reads(_optional_path)  # throughput per window, every seed (PNG)
+    lorr: Path | None = _reads(_optional_path)  # the first seed as a LoRR output file (JSON)
 
     def __post_init__(self) -> None:
         for key in (f.name for f in fields(self)):
@@ -539,7 +612,7 @@ class Scenario:
 
     def __post_init__(self) -> None:
         _choice(self.model, MODELS, "model", "name")
-        allowed = PLANNERS[self.planner.name]
+        allowed = planner_models(self.planner.name)
         if self.model not in allowed:
             raise ScenarioError(
                 f"{self.planner.name} needs model {' or '.join(allowed)}, got model "
@@ -590,6 +663,25 @@ class Scenario:
                 err.reason + hint, table=err.table, key=err.key, where=f"--{flag.replace('_', '-')}"
             ) from None
 
+    def with_settings(self, settings: Sequence[Setting]) -> Scenario:
+        """A copy with ``--set TABLE.KEY=VALUE`` settings (:func:`parse_setting`) applied,
+        each checked as the same key in a scenario file; errors name the setting."""
+        if not settings:
+            return self
+        data = self.to_dict()
+        for _, table, key, value in settings:
+            if table == "model":
+                data["model"] = {"name": value}
+            else:
+                data.setdefault(table, {})[key] = value
+        try:
+            return parse_scenario(data, self.path, Path("."))
+        except ScenarioError as err:
+            where = setting_at_fault(err, settings)
+            if where is None:
+                raise err.located(self.path) from None
+            raise ScenarioError(err.reason, table=err.table, key=err.key, where=where) from None
+
     def _apply(self, flags: dict[str, Any]) -> Scenario:
         changes: dict[str, dict[str, Any]] = {}
         for flag, value in flags.items():
@@ -605,7 +697,7 @@ class Scenario:
         if (
             "planner" not in flags
             and model in MODELS
-            and model not in PLANNERS[self.planner.name]
+            and model not in planner_models(self.planner.name)
             and self.planner.name == default_planner(self.model)
         ):
             planner["name"] = default_planner(model)
@@ -771,7 +863,7 @@ def parse_scenario(data: Mapping[str, Any], path: Path | None, base_dir: Path) -
 
 
 def _parse(data: Mapping[str, Any], path: Path | None, base_dir: Path) -> Scenario:
-    tables = _tables(data)
+    tables = _with_problem(_tables(data), base_dir)
     m = tables["map"]
     if ("file" in m) == ("generator" in m):
         found = "both" if "file" in m else "neither"
@@ -850,3 +942,41 @@ def check_agents_fit(scenario: Scenario, num_vertices: int) -> None:
             key="count",
             source=None if scenario.path is None else str(scenario.path),
         )
+
+
+# One ``--set TABLE.KEY=VALUE``: the flag text (for errors), the table, the key, the value.
+Setting = tuple[str, str, str, Any]
+
+
+def parse_setting(text: str, tables: Sequence[str] | None = None) -> Setting:
+    """``TABLE.KEY=VALUE`` -> (flag text, table, key, value). The value is read as TOML
+    (``0.5``, ``true``, ``"smart"``, ``[0, 1]``); anything TOML cannot read is a plain
+    string (``preset=smart``). ``tables`` limits the tables that may be set (default:
+    every table of :data:`TABLES`)."""
+    tables = tuple(TABLES) if tables is None else tuple(tables)
+    place, sep, raw = text.partition("=")
+    table, dot, key = place.strip().partition(".")
+    where = f"--set {text}"
+    if not sep or not dot or not key:
+        raise ScenarioError("expected TABLE.KEY=VALUE, e.g. robot.v_max=0.5", where=where)
+    if table not in tables:
+        raise ScenarioError(f"table {table!r} cannot be set here (tables: "
+                            f"{', '.join(tables)})", where=where)  # fmt: skip
+    try:
+        value = tomllib.loads(f"value = {raw.strip()}")["value"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return where, table, key.strip(), value
+
+
+def setting_at_fault(err: ScenarioError, settings: Sequence[Setting]) -> str | None:
+    """The flag of the setting that an error at ``[table] key`` blames; for a relation
+    between keys of a table (``[robot] radius`` against ``cell``), any setting of that
+    table, naming the key too."""
+    for where, table, key, _ in settings:
+        if (table, key) == (err.table, err.key):
+            return where
+    for where, table, _, _ in settings:
+        if table == err.table:
+            return f"{where}: {err.where}" if err.where else where
+    return None

@@ -106,11 +106,11 @@ def is_valid_joint_move(model, map_, v0, o0, v1, o1, t=0) -> bool:
     return not joint_move_violations(model, map_, v0, o0, v1, o1, t, limit=1)
 
 
-def trace_violations(trace: dict[str, Any], limit: int = 20) -> list[str]:
+def trace_violations(trace: dict[str, Any], limit: int = 20, tasks: bool = True) -> list[str]:
     """Every rule a lmapf-trace/1 document breaks, checked from the document alone.
 
-    Map, model, every transition, every collision rule, every goal event and the stated
-    throughput; at most ``limit`` messages.
+    Map, model, every transition, every collision rule and (with ``tasks``) every goal
+    event and the stated throughput; at most ``limit`` messages.
     """
     out: list[str] = []
     if trace.get("format") != "lmapf-trace/1":
@@ -148,7 +148,8 @@ def trace_violations(trace: dict[str, Any], limit: int = 20) -> list[str]:
         out += joint_move_violations(model, map_, v[t], ori[t], v[t + 1], ori[t + 1], t, limit)
         if len(out) >= limit:
             return out[:limit]
-    out += _task_violations(trace, v, map_, limit)
+    if tasks:
+        out += _task_violations(trace, v, map_, limit)
     return out[:limit]
 
 

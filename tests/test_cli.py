@@ -606,3 +606,19 @@ def test_the_command_line_keeps_freed_memory_unless_the_user_tuned_malloc(monkey
     assert cli.keep_freed_memory() is glibc  # mallopt accepts both values on glibc
     monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "131072")
     assert cli.keep_freed_memory() is False
+
+
+def test_run_set_changes_any_key_and_names_itself_in_errors(capsys, tmp_path):
+    out = tmp_path / "s.json"
+    code, _, err = run_cli(
+        capsys, "run", "--map", "empty:8x8", "--agents", 4, "--steps", 40, "--num-seeds", 1,
+        "--set", "run.window=8", "--set", 'planner.guidance="uniform"', "--json", out, "-q",
+    )  # fmt: skip
+    assert code == 0, err
+    document = json.loads(out.read_text())
+    assert document["window"] == 8 and document["guidance"] == "uniform"
+    assert len(document["time_course"]["windows"]["mean"]) == 5  # 40 steps in windows of 8
+    code, _, err = run_cli(capsys, "run", "--map", "empty:8x8", "--set", "robot.v_max=-1")
+    assert_one_line_error(code, err, "--set robot.v_max=-1", "got -1")
+    code, _, err = run_cli(capsys, "run", "--map", "empty:8x8", "--set", "robot")
+    assert_one_line_error(code, err, "expected TABLE.KEY=VALUE")

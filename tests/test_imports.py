@@ -21,9 +21,9 @@ LAYERS: list[tuple[str, ...]] = [
     ("sjrl.world",),
     ("sjrl.guidance", "sjrl.metrics", "sjrl.timecourse"),
     ("sjrl.planners", "sjrl.planners.*"),
-    ("sjrl.episode", "sjrl.pool", "sjrl.scenario"),
-    ("sjrl.learn", "sjrl.learn.*", "sjrl.headroom", "sjrl.physics.*"),
-    ("sjrl.runner", "sjrl.gate"),
+    ("sjrl.episode", "sjrl.pool", "sjrl.scenario", "sjrl.lorr"),
+    ("sjrl.learn", "sjrl.learn.*", "sjrl.headroom", "sjrl.physics.*", "sjrl.env"),
+    ("sjrl.runner", "sjrl.gate", "sjrl.execute"),
     ("sjrl.bench", "sjrl.compare", "sjrl.evaluate"),
     ("sjrl.cli", "sjrl.__main__"),
 ]
@@ -93,7 +93,7 @@ def test_no_import_cycle() -> None:
 
     def visit(module: str, path: list[str]) -> None:
         if module in path:
-            raise AssertionError(f"import cycle: {' -> '.join(path[path.index(module):])}")
+            raise AssertionError(f"import cycle: {' -> '.join(path[path.index(module) :])}")
         if module in done:
             return
         for other in sorted(GRAPH[module]):

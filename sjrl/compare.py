@@ -147,34 +147,25 @@ def plan_variants(
 
 def _run_variant(variant: Scenario | PlanVariant) -> dict[str, Any]:
     if isinstance(variant, PlanVariant):
-        return _run_plan_variant(variant)
-    from sjrl import runner
+        from sjrl import execute
 
-    scenario = variant
-    summary = runner.summary_json(runner.run_scenario(scenario, jobs=1))
+        plan, scenario = variant.plan, variant.scenario
+        summary = execute.run_plan(plan, scenario)
+        row = {
+            "model": plan.model,
+            "planner": f"plan:{Path(plan.source).name}",
+            "plan": plan.source,
+            "agents": plan.num_agents,
+            "steps": scenario.run.steps,
+        }
+    else:
+        from sjrl import runner
+
+        scenario = variant
+        summary = runner.summary_json(runner.run_scenario(scenario, jobs=1))
+        row = {"model": scenario.model, "planner": scenario.planner.name}
     return {
-        "model": scenario.model,
-        "planner": scenario.planner.name,
-        "dispatch": scenario.execution.dispatch,
-        "level": scenario.disturbance.level,
-        "physical": summary["physical"],
-        "grid_throughput": summary["throughput"],
-        "grid_steady_throughput": summary["steady_throughput"],
-        "grid_time_course": summary["time_course"],
-    }
-
-
-def _run_plan_variant(variant: PlanVariant) -> dict[str, Any]:
-    from sjrl import execute
-
-    plan, scenario = variant.plan, variant.scenario
-    summary = execute.run_plan(plan, scenario)
-    return {
-        "model": plan.model,
-        "planner": f"plan:{Path(plan.source).name}",
-        "plan": plan.source,
-        "agents": plan.num_agents,
-        "steps": scenario.run.steps,
+        **row,
         "dispatch": scenario.execution.dispatch,
         "level": scenario.disturbance.level,
         "physical": summary["physical"],

@@ -36,7 +36,7 @@ from sjrl.errors import IllegalMove, ScenarioError
 from sjrl.grid import Map, load_map
 from sjrl.kinematics import MODELS, get_model, infer_actions
 from sjrl.registry import default_planner
-from sjrl.runner import PER_SEED_ONLY, _over_seeds, format_physical
+from sjrl.runner import PER_SEED_ONLY, execute_physically, format_physical, over_seeds
 from sjrl.scenario import Scenario, parse_scenario, setting_at_fault
 from sjrl.timecourse import time_course, world_record
 from sjrl.trace import TRACE_FORMAT, read_trace
@@ -322,8 +322,6 @@ def execute_plan(
     figures, as in ``sjrl run``), the replay's grid figures (``throughput``, ``finished``
     and the time course of sjrl.timecourse) and ``wall_s``; with ``keep_trace`` also
     ``trace``, the replay's lmapf-trace/1 document (the plan's states, as executed)."""
-    from sjrl.physics.executor import execute  # MuJoCo only when a plan is executed
-
     start = time.perf_counter()
     world = plan_world(plan)
 
@@ -334,20 +332,8 @@ def execute_plan(
             on_step()
         return arrived
 
-    run, execution = scenario.run, scenario.execution
-    physical = execute(
-        world,
-        plan_step,
-        scenario.robot.params(),
-        scenario.disturbance.params(),
-        dispatch=execution.dispatch,
-        lead=execution.lead,
-        steps=run.steps,
-        window=run.window,
-        seed=seed,
-        poses_path=poses_path,
-        record_path=record_path,
-    )
+    physical = execute_physically(scenario, world, plan_step, seed, poses_path, record_path)
+    run = scenario.run
     result: dict[str, Any] = {
         "seed": seed,
         "physical": physical,
@@ -408,7 +394,7 @@ def run_plan(
     physical = [r["physical"] for r in results]
     # The same reduction over seeds as sjrl run's summary.
     summary["physical"] = {
-        key: _over_seeds([p[key] for p in physical])
+        key: over_seeds([p[key] for p in physical])
         for key in physical[0]
         if key not in PER_SEED_ONLY
     }

@@ -210,23 +210,10 @@ def run_seed(
 
     physical = None
     if scenario.execution.mode == "physics":
-        # The one place where sjrl reaches the physics package, and only when asked to.
-        from sjrl.physics.executor import execute
-
-        execution = scenario.execution
-        physical = execute(
-            world,
-            plan_step,
-            scenario.robot.params(),
-            scenario.disturbance.params(),
-            dispatch=execution.dispatch,
-            lead=execution.lead,
-            steps=scenario.run.steps,
-            window=scenario.run.window,
-            seed=seed,
-            poses_path=scenario.output.poses if keep_trace else None,
-            record_path=scenario.output.record if keep_trace else None,
-        )
+        out = scenario.output
+        physical = execute_physically(scenario, world, plan_step, seed,
+                                      poses_path=out.poses if keep_trace else None,
+                                      record_path=out.record if keep_trace else None)  # fmt: skip
     else:
         episode.run(scenario.run.steps, after=_after_step(scenario.run, on_step))
     step_s = np.array(episode.plan_s)
@@ -267,6 +254,36 @@ def _lorr_document(scenario: Scenario, setup: Setup, episode: Episode, physical)
     return output_document(episode.world, setup.problem, planner_times=episode.plan_s,
                            delay_intervals=delays, version=version,
                            ticks_per_action=ticks)  # fmt: skip
+
+
+def execute_physically(
+    scenario: Scenario,
+    world,
+    plan_step: Callable[[], np.ndarray],
+    seed: int,
+    poses_path: Path | None = None,
+    record_path: Path | None = None,
+) -> dict[str, Any]:
+    """The ``physical`` part of a result: ``world``'s timesteps, each committed by
+    ``plan_step()``, executed under the scenario's execution, robot and disturbance
+    settings (seed ``seed`` for the disturbances). The one place where sjrl reaches the
+    physics package, and only when asked to (``sjrl run`` and ``sjrl execute``)."""
+    from sjrl.physics.executor import execute
+
+    execution, run = scenario.execution, scenario.run
+    return execute(
+        world,
+        plan_step,
+        scenario.robot.params(),
+        scenario.disturbance.params(),
+        dispatch=execution.dispatch,
+        lead=execution.lead,
+        steps=run.steps,
+        window=run.window,
+        seed=seed,
+        poses_path=poses_path,
+        record_path=record_path,
+    )
 
 
 def _after_step(run, on_step: Callable[[], None] | None):
@@ -398,7 +415,7 @@ def _summarize(
         summary["disturbance"] = scenario.to_dict()["disturbance"]
         physical = [r["physical"] for r in results]
         summary["physical"] = {
-            key: _over_seeds([p[key] for p in physical])
+            key: over_seeds([p[key] for p in physical])
             for key in physical[0]
             if key not in PER_SEED_ONLY
         }
@@ -410,7 +427,7 @@ def _summarize(
 PER_SEED_ONLY = ("delay_intervals",)
 
 
-def _over_seeds(values: list[Any]) -> Any:
+def over_seeds(values: list[Any]) -> Any:
     """Per-seed values of a physical figure over seeds: numbers as mean/std/per_seed,
     lists (windows) as their mean per index and per seed, anything else the first seed's."""
     first = values[0]
@@ -429,7 +446,7 @@ def _course_summary(scenario: Scenario, results: list[dict[str, Any]]) -> dict[s
     verdicts = [r["verdict"] for r in results]
     return {
         "window": scenario.run.window,
-        "windows": _over_seeds([r["windows"] for r in results]),
+        "windows": over_seeds([r["windows"] for r in results]),
         "verdict": max(verdicts, key=VERDICTS.index),
         "verdicts": verdicts,
         "verdict_t": [r["verdict_t"] for r in results],

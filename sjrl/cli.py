@@ -129,8 +129,10 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         "problem = PROBLEM.json: its map, teamSize agents, starts and tasks (docs/lorr.md)",
     )
     _add_overrides(p.add_argument_group("scenario overrides"))
-    _add_outputs(p.add_argument_group("outputs (default: the scenario's [output] table; '' "
-                                      "disables)"))  # fmt: skip
+    outputs = p.add_argument_group("outputs (default: the scenario's [output] table; '' "
+                                   "disables)")  # fmt: skip
+    _add_outputs(outputs)
+    _add_results(outputs, "seed")
     _add_gate(p.add_argument_group("throughput gate"))
     _add_quiet(p, "no progress bar and no table; errors and the gate's PASS/FAIL line still print")
     p.set_defaults(func=cmd_run)
@@ -284,6 +286,22 @@ def _add_gate(gate: argparse._ArgumentGroup) -> None:
         metavar="K",
         help="tolerance in baseline standard deviations over seeds (overrides the stored "
         "value; stored by --save-baseline; default 3)",
+    )
+
+
+def _add_results(parser: argparse._ActionsContainer, unit: str) -> None:
+    """``--results`` and ``--resume`` (sjrl.results), on run, compare and eval."""
+    parser.add_argument(
+        "--results",
+        metavar="PATH.jsonl",
+        help=f"append every finished {unit} to this JSON-lines file as it finishes (default "
+        "with --json X.json: X.jsonl; '' disables); without --resume it starts empty",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help=f"read the finished {unit}s back from the results file (same configuration) "
+        "and run only the rest; the outputs cover all of them",
     )
 
 
@@ -443,6 +461,7 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     _add_time_course(p, stop=False)
     p.add_argument("--jobs", type=int, default=1, help="variants run in parallel processes")
     p.add_argument("--json", metavar="PATH", help="write the comparison as JSON")
+    _add_results(p, "variant")
     p.add_argument("--png", metavar="PATH.png", help="draw throughput and clearance curves")
     _add_quiet(p, "no progress bar and no table")
     p.set_defaults(func=cmd_compare)
@@ -538,6 +557,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, metavar="T", help="override [run] steps")
     _add_seed_flags(p, "e.g. --seeds $(seq 5000 5127), seeds no training used")
     p.add_argument("--json", metavar="PATH", help="write the curves as JSON")
+    _add_results(p, "point")
     p.add_argument("--png", metavar="PATH.png", help="draw throughput against agents")
     p.add_argument(
         "--timeline",
@@ -576,16 +596,21 @@ def cmd_run(args: argparse.Namespace) -> int:
     for path in [*outputs, Path(args.save_baseline) if args.save_baseline else None]:
         if path is not None:
             _check_writable(path)
+    results_path = _results_path(args)
     setup = _prepare_run(scenario, args, baseline)
     out = scenario.output
     # The first seed keeps its trace when any per-run file is asked for.
     keep_trace = any(p is not None for p in (out.trace, out.poses, out.record, out.lorr))
+    results = _open_results(results_path, runner.results_config(scenario, setup), args.resume)
     summary = runner.run_scenario(
-        scenario, progress=not args.quiet, keep_trace_of_first_seed=keep_trace, setup=setup
-    )
+        scenario, progress=not args.quiet, keep_trace_of_first_seed=keep_trace, setup=setup,
+        results=results,
+    )  # fmt: skip
     if not args.quiet:
         print(runner.format_summary(summary))
     written = _write_run_outputs(scenario, setup, summary)
+    if results is not None:
+        written.append(("results", results.path))
     code = EXIT_OK
     if baseline is not None:
         result = gate.check_baseline(summary, baseline, args.tolerance, args.sigmas)
@@ -762,12 +787,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
     for path in (args.json, args.png):
         if path is not None:
             _check_writable(Path(path))
+    results_path = _results_path(args)
     with _input_stage():
         from sjrl import runner
 
         if pairs:  # bad maps and too many agents fail here
             runner.prepare(sweep[0], warm_up=False)
-    document = compare.run_compare(scenario, sweep, jobs=args.jobs, progress=not args.quiet)
+    results = _open_results(results_path, compare.results_config(scenario), args.resume)
+    document = compare.run_compare(scenario, sweep, jobs=args.jobs, progress=not args.quiet,
+                                   results=results)  # fmt: skip
     if not args.quiet:
         print(compare.format_table(document))
     if args.json:
@@ -842,10 +870,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
     for path in (args.json, args.png, args.timeline):
         if path is not None:
             _check_writable(Path(path))
+    results_path = _results_path(args)
+    results = _open_results(results_path, evaluate.results_config(scenario), args.resume)
     with _input_stage():
         document = evaluate.run_eval(
             scenario, methods, agents, Path(args.heatmaps) if args.heatmaps else None,
-            progress=not args.quiet,
+            progress=not args.quiet, results=results,
         )  # fmt: skip
     document["skipped_methods"] = skipped
     if not args.quiet:
@@ -910,6 +940,30 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 # Output helpers -------------------------------------------------------------------------
+
+
+def _results_path(args: argparse.Namespace) -> Path | None:
+    """The results file: ``--results``, else X.jsonl next to ``--json X.json``; None
+    without either. ``--resume`` needs one."""
+    if args.results is not None:
+        path = Path(args.results) if args.results else None
+    else:
+        path = Path(args.json).with_suffix(".jsonl") if args.json else None
+    if args.resume and path is None:
+        raise UsageError("--resume: no results file to resume from; give --results PATH.jsonl "
+                         "(or --json X.json, whose results file is X.jsonl)")  # fmt: skip
+    if path is not None:
+        if args.json and path == Path(args.json):
+            raise UsageError(f"--results {path}: the same file as --json; give another")
+        _check_writable(path)
+    return path
+
+
+def _open_results(path: Path | None, config: dict[str, Any], resume: bool):
+    """The results file of a sweep of configuration ``config`` (None without a path)."""
+    from sjrl.results import ResultsFile, config_digest
+
+    return None if path is None else ResultsFile(path, config_digest(config), resume)
 
 
 def _check_writable(path: Path) -> None:

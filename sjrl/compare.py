@@ -19,10 +19,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import sjrl
 from sjrl.errors import ScenarioError
 from sjrl.planners.plugin import is_known, planner_models
 from sjrl.pool import map_units
 from sjrl.registry import DISPATCH_MODES, DISTURBANCE_LEVELS, default_planner
+from sjrl.results import ResultsFile
 from sjrl.scenario import Scenario
 
 if TYPE_CHECKING:  # sjrl.execute loads the runner: only when plans are compared
@@ -175,11 +177,47 @@ def _run_variant(variant: Scenario | PlanVariant) -> dict[str, Any]:
     }
 
 
+def variant_key(variant: Scenario | PlanVariant) -> dict[str, str]:
+    """What sets one variant apart in the sweep: its key in a results file (sjrl.results)."""
+    scenario = variant.scenario if isinstance(variant, PlanVariant) else variant
+    where = {"dispatch": scenario.execution.dispatch, "level": scenario.disturbance.level}
+    if isinstance(variant, PlanVariant):
+        return {"plan": str(variant.plan.source), **where}
+    return {"model": scenario.model, "planner": scenario.planner.name, **where}
+
+
+def results_config(scenario: Scenario) -> dict[str, Any]:
+    """What every variant's result depends on besides its key: the base scenario without
+    its output files and jobs (the configuration of a results file, sjrl.results)."""
+    tables = scenario.to_dict()
+    del tables["output"]
+    tables["run"] = {k: v for k, v in tables["run"].items() if k != "jobs"}
+    return {"compare": sjrl.__version__, "scenario": tables}
+
+
 def run_compare(
-    scenario: Scenario, sweep: list[Scenario | PlanVariant], jobs: int = 1, progress: bool = False
+    scenario: Scenario,
+    sweep: list[Scenario | PlanVariant],
+    jobs: int = 1,
+    progress: bool = False,
+    results: ResultsFile | None = None,
 ) -> dict[str, Any]:
-    """Run every variant (in ``jobs`` processes) and return the comparison document."""
-    results = map_units(_run_variant, sweep, jobs, progress, desc="compare", unit="run")
+    """Run every variant (in ``jobs`` processes) and return the comparison document.
+
+    With ``results`` (a results file of :func:`results_config`) each variant is appended
+    as it finishes, and variants already in it are read back instead of run."""
+    keys = [variant_key(v) for v in sweep]
+    done = {} if results is None else {i: results.get(key) for i, key in enumerate(keys)}
+    done = {i: result for i, result in done.items() if result is not None}
+    todo = [i for i in range(len(sweep)) if i not in done]
+
+    def append(j: int, result: dict[str, Any]) -> None:
+        if results is not None:
+            results.append(keys[todo[j]], result)
+
+    ran = map_units(_run_variant, [sweep[i] for i in todo], jobs, progress, desc="compare",
+                    unit="run", on_result=append)  # fmt: skip
+    done.update(zip(todo, ran, strict=True))
     return {
         "scenario": scenario.name,
         "map": scenario.map.spec(),
@@ -188,7 +226,7 @@ def run_compare(
         "seeds": list(scenario.run.seeds),
         "robot": scenario.to_dict()["robot"],
         "lead": scenario.execution.lead,
-        "variants": results,
+        "variants": [done[i] for i in range(len(sweep))],
     }
 
 

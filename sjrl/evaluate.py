@@ -24,9 +24,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import sjrl
 from sjrl.errors import ScenarioError
 from sjrl.grid import load_map
 from sjrl.registry import EVAL_METHODS, LEARNED_PLANNERS
+from sjrl.results import ResultsFile
 from sjrl.scenario import Scenario
 
 DEFAULT_AGENTS = tuple(range(32, 321, 32))  # the paper's 32..320 in steps of 32
@@ -77,16 +79,53 @@ def variant(scenario: Scenario, method: str, agents: int, checkpoint: Path | Non
     )
 
 
+def results_config(scenario: Scenario) -> dict[str, Any]:
+    """What every point's result depends on besides its key (:func:`point_key`): the
+    scenario without its output files and seeds (the configuration of a results file,
+    sjrl.results)."""
+    tables = scenario.to_dict()
+    del tables["output"]
+    tables["run"] = {k: v for k, v in tables["run"].items() if k not in ("seeds", "jobs")}
+    return {"eval": sjrl.__version__, "scenario": tables}
+
+
+def point_key(scenario: Scenario, method: str, agents: int, checkpoint: Path | None) -> dict:
+    """One point of the curves: its key in a results file (sjrl.results)."""
+    return {"method": method, "checkpoint": None if checkpoint is None else str(checkpoint),
+            "agents": agents, "seeds": list(scenario.run.seeds)}  # fmt: skip
+
+
+def _run_point(scenario: Scenario, keep_waits: bool, progress: bool) -> dict[str, Any]:
+    """One point: its figures, and with ``keep_waits`` the first seed's wait counts (for
+    the heatmap)."""
+    from sjrl.runner import run_scenario
+
+    summary = run_scenario(scenario, jobs=1, progress=progress)
+    course = summary["time_course"]
+    point = {
+        "agents": scenario.agents.count,
+        **{key: summary[key] for key in POINT_FIGURES},
+        "windows": course["windows"]["mean"],
+        "verdicts": course["verdicts"],
+        "verdict": course["verdict"],
+    }
+    waits = summary["first_seed"]["wait_count"] if keep_waits else None
+    return {"point": point, "wait_count": waits}
+
+
 def run_eval(
     scenario: Scenario,
     methods: dict[str, Path | None],
     agent_counts: tuple[int, ...],
     heatmap_dir: Path | None = None,
     progress: bool = False,
+    results: ResultsFile | None = None,
 ) -> dict[str, Any]:
-    """Run every method at every agent count; the evaluation document."""
+    """Run every method at every agent count; the evaluation document.
+
+    With ``results`` (a results file of :func:`results_config`) each point is appended as
+    it finishes, and points already in it are read back instead of run."""
     from sjrl.metrics import wait_heatmap
-    from sjrl.runner import run_scenario
 
     free = load_map(scenario.map.spec()).num_vertices
     counts = tuple(n for n in agent_counts if n <= free)
@@ -94,21 +133,19 @@ def run_eval(
     for method, checkpoint in methods.items():
         curves[method] = []
         for n in counts:
-            summary = run_scenario(variant(scenario, method, n, checkpoint), jobs=1,
-                                   progress=progress)  # fmt: skip
-            course = summary["time_course"]
-            point = {
-                "agents": n,
-                **{key: summary[key] for key in POINT_FIGURES},
-                "windows": course["windows"]["mean"],
-                "verdicts": course["verdicts"],
-                "verdict": course["verdict"],
-            }
+            key = point_key(scenario, method, n, checkpoint)
+            unit = None if results is None else results.get(key)
+            if unit is None:
+                unit = _run_point(variant(scenario, method, n, checkpoint),
+                                  n == scenario.agents.count, progress)  # fmt: skip
+                if results is not None:
+                    results.append(key, unit)
+            point = dict(unit["point"])
             curves[method].append(point)
             if heatmap_dir is not None and n == scenario.agents.count:
                 path = wait_heatmap(
                     load_map(scenario.map.spec()),
-                    summary["first_seed"]["wait_count"],
+                    unit["wait_count"],
                     Path(heatmap_dir) / f"{scenario.name}-{method}-{n}.png",
                     model=scenario.model,
                     planner=method,

@@ -3,7 +3,8 @@
 ``sjrl run --jobs`` (seeds), ``sjrl compare --jobs`` (variants) and ``sjrl train``'s
 ``[train] workers`` (rollouts and scoring runs) all go through :func:`worker_map`.
 Results come back in the order of the units whatever the number of processes, so every
-figure is the same with any count.
+figure is the same with any count; :func:`map_units` also hands each result to a callback
+as it finishes (a results file appends it there, sjrl.results).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import contextlib
 import multiprocessing
 import sys
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
 # On Linux workers are forked: they inherit the imported modules and numba's compiled
@@ -49,13 +50,44 @@ def map_units(
     progress: bool = False,
     desc: str | None = None,
     unit: str = "unit",
+    on_result: Callable[[int, Any], None] | None = None,
 ) -> list[Any]:
     """``[fn(u) for u in units]`` in ``min(workers, len(units))`` processes, in order; with
-    ``progress`` a bar over finished units on stderr (when it is a terminal)."""
-    with worker_map(max(1, min(workers, len(units)))) as map_fn:
-        results = map_fn(fn, units)
-        if progress and sys.stderr.isatty():
-            from tqdm import tqdm
+    ``progress`` a bar over finished units on stderr (when it is a terminal).
 
-            results = tqdm(results, total=len(units), unit=unit, desc=desc, file=sys.stderr)
-        return list(results)
+    ``on_result(i, result)`` is called in this process as each unit finishes, in the
+    order they finish (a results file appends there, sjrl.results); the list returned is
+    in unit order whatever that order was."""
+    workers = max(1, min(workers, len(units)))
+    bar = None
+    if progress and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(units), unit=unit, desc=desc, file=sys.stderr)
+    results: list[Any] = [None] * len(units)
+
+    def finished(i: int, result: Any) -> None:
+        results[i] = result
+        if on_result is not None:
+            on_result(i, result)
+        if bar is not None:
+            bar.update()
+
+    try:
+        if workers == 1:
+            for i, item in enumerate(units):
+                finished(i, fn(item))
+            return results
+        context = multiprocessing.get_context(START_METHOD)
+        with ProcessPoolExecutor(workers, mp_context=context) as pool:
+            futures = {pool.submit(fn, item): i for i, item in enumerate(units)}
+            try:
+                for future in as_completed(futures):
+                    finished(futures[future], future.result())
+            except BaseException:
+                pool.shutdown(cancel_futures=True)  # a unit failed: start no more
+                raise
+        return results
+    finally:
+        if bar is not None:
+            bar.close()

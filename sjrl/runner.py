@@ -30,6 +30,7 @@ from sjrl.kinematics import get_model
 from sjrl.metrics import mean_pairwise_distance, seed_stats
 from sjrl.pool import map_units
 from sjrl.registry import GUIDANCE_NAMED, VERDICTS
+from sjrl.results import ResultsFile
 from sjrl.scenario import Scenario, check_agents_fit
 from sjrl.timecourse import StallWatch, time_course, world_record
 
@@ -312,6 +313,7 @@ def run_scenario(
     progress: bool = False,
     keep_trace_of_first_seed: bool = False,
     setup: Setup | None = None,
+    results: ResultsFile | None = None,
 ) -> dict[str, Any]:
     """Run every seed of ``scenario`` and return the run summary (docs/cli.md).
 
@@ -322,6 +324,10 @@ def run_scenario(
     number of jobs. The summary holds ``"first_seed"`` (the first seed's full result,
     with ``wait_count`` and, if ``keep_trace_of_first_seed``, ``trace``); it is not part
     of the JSON summary, see :func:`summary_json`.
+
+    With ``results`` (a results file of :func:`results_config`) each seed's result is
+    appended as it finishes, and seeds already in it are read back instead of run; the
+    first seed runs again when its trace is kept (traces are not stored in the file).
     """
     start = time.perf_counter()
     seeds = list(scenario.run.seeds)
@@ -333,18 +339,46 @@ def run_scenario(
         setup = prepare(scenario)
     show = progress and sys.stderr.isatty()
     keep = [keep_trace_of_first_seed and i == 0 for i in range(len(seeds))]
+    done = {}
+    if results is not None:
+        done = {i: results.get(seed) for i, seed in enumerate(seeds) if not keep[i]}
+        done = {i: result for i, result in done.items() if result is not None}
+    todo = [i for i in range(len(seeds)) if i not in done]
+    todo_seeds, todo_keep = [seeds[i] for i in todo], [keep[i] for i in todo]
+    on_result = None if results is None else functools.partial(_append_seed, results)
     if jobs == 1:
-        results = _run_sequential(scenario, seeds, keep, setup, show)
+        ran = _run_sequential(scenario, todo_seeds, todo_keep, setup, show, on_result)
     else:
-        results = _run_parallel(scenario, seeds, keep, jobs, show)
-    summary = _summarize(scenario, setup, results, jobs)
+        ran = _run_parallel(scenario, todo_seeds, todo_keep, jobs, show, on_result)
+    done.update(zip(todo, ran, strict=True))
+    per_seed = [done[i] for i in range(len(seeds))]
+    summary = _summarize(scenario, setup, per_seed, jobs)
     # With a setup passed in, its preparation belongs to this run's wall time too.
     summary["total_wall_s"] = time.perf_counter() - start + (setup.prepare_s if given else 0.0)
-    summary["first_seed"] = results[0]
+    summary["first_seed"] = per_seed[0]
     return summary
 
 
-def _run_sequential(scenario, seeds, keep, setup, show) -> list[dict[str, Any]]:
+def results_config(scenario: Scenario, setup: Setup) -> dict[str, Any]:
+    """What every seed's result depends on: the configuration of a run's results file
+    (sjrl.results). Not the seeds (they are the units), the jobs (results do not depend
+    on them) or the output files."""
+    tables = scenario.to_dict()
+    del tables["output"]
+    tables["run"] = {k: v for k, v in tables["run"].items() if k not in ("seeds", "jobs")}
+    described = {k: v for k, v in describe(scenario, setup).items() if k != "seeds"}
+    return {"run": described, "scenario": tables}
+
+
+def _append_seed(results: ResultsFile, result: dict[str, Any]) -> None:
+    """Append a finished seed to the results file, without its trace and LoRR output;
+    not again when it is there already (the first seed, run again for its trace)."""
+    if results.get(result["seed"]) is None:
+        kept = {k: v for k, v in result.items() if k not in ("trace", "lorr")}
+        results.append(result["seed"], kept)
+
+
+def _run_sequential(scenario, seeds, keep, setup, show, on_result=None) -> list[dict[str, Any]]:
     bar = None
     if show:
         from tqdm import tqdm
@@ -359,16 +393,20 @@ def _run_sequential(scenario, seeds, keep, setup, show) -> list[dict[str, Any]]:
             results.append(
                 run_seed(scenario, seed, setup=setup, keep_trace=keep_trace, on_step=on_step)
             )
+            if on_result is not None:
+                on_result(results[-1])
     finally:
         if bar is not None:
             bar.close()
     return results
 
 
-def _run_parallel(scenario, seeds, keep, jobs, show) -> list[dict[str, Any]]:
+def _run_parallel(scenario, seeds, keep, jobs, show, on_result=None) -> list[dict[str, Any]]:
     job = functools.partial(_run_seed_job, scenario)
+    each = None if on_result is None else (lambda i, result: on_result(result))
     return map_units(job, list(zip(seeds, keep, strict=True)), jobs, progress=show, unit="seed",
-                     desc=f"{len(seeds)} seeds on {jobs} processes")  # fmt: skip
+                     desc=f"{len(seeds)} seeds on {jobs} processes",
+                     on_result=each)  # fmt: skip
 
 
 def describe(scenario: Scenario, setup: Setup) -> dict[str, Any]:

@@ -21,7 +21,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("sjrl.world",),
     ("sjrl.guidance", "sjrl.metrics", "sjrl.timecourse"),
     ("sjrl.planners", "sjrl.planners.*"),
-    ("sjrl.episode", "sjrl.pool", "sjrl.scenario", "sjrl.lorr"),
+    ("sjrl.episode", "sjrl.pool", "sjrl.results", "sjrl.scenario", "sjrl.lorr"),
     ("sjrl.learn", "sjrl.learn.*", "sjrl.headroom", "sjrl.physics.*", "sjrl.env"),
     ("sjrl.runner", "sjrl.gate", "sjrl.execute"),
     ("sjrl.bench", "sjrl.compare", "sjrl.evaluate"),

@@ -9,8 +9,10 @@ goal vertex g, as float32. With rotations the states are ``s = 4*v + o`` and the
 edges are ``FW`` from ``(v, o)`` to ``(nbr[v, o], o)`` at ``w[v, o]`` and ``CR`` / ``CCR``
 to ``(v, o +- 1)`` at ``w[v, 4]``; without rotations the states are the vertices and a
 move from v to ``nbr[v, d]`` costs ``w[v, d]``. Tables are found by Dijkstra on the
-reversed graph (scipy.sparse.csgraph), all goals at once where they fit a memory budget,
-else per goal on demand behind an LRU slot buffer.
+reversed graph (a compiled bucket queue; scipy.sparse.csgraph where the costs are too
+uneven for buckets), all goals at once where they fit a memory budget, else per goal on
+demand behind an LRU slot buffer. A table can take new costs (online guidance): its rows
+then go stale until refreshed; a lazy table computes each goal's row when first asked.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 from scipy.sparse.csgraph import dijkstra
 
 from sjrl.errors import GuidanceError
@@ -47,6 +50,11 @@ MIN_SLOTS = 16
 
 # Float64 scratch that one batched vertex-graph Dijkstra call may allocate.
 _SCRATCH_BYTES = 32 * 2**20
+
+# Most buckets of the bucket-queue Dijkstra: it needs about (largest / smallest edge cost)
+# of them, and scans every bucket up to the largest distance; costs more uneven than this
+# go to scipy's heap instead.
+_MAX_BUCKETS = 4096
 
 
 # Guidance graphs ----------------------------------------------------------------------
@@ -240,13 +248,20 @@ class HeuristicTable:
 
     If the full ``[V, S]`` table fits ``budget_bytes`` every goal is computed at
     construction (and, with ``cache_dir``, saved to / loaded from a .npy named by map
-    digest, cost digest, ``rotations`` and ``unit_cost``). Otherwise goals are computed on
-    demand into a slot buffer with least-recently-used eviction.
+    digest, cost digest, ``rotations`` and ``unit_cost``), or with ``lazy`` each goal's
+    row when it is first asked for (never cached). Otherwise goals are computed on demand
+    into a slot buffer with least-recently-used eviction.
+
+    :meth:`set_costs` gives the table new edge costs (online guidance): the rows held
+    go stale and are served as they are until :meth:`refresh` recomputes them; rows
+    computed after it (first asked for) use the new costs at once. Tables are shared
+    between seeds: a planner that changes costs builds its own.
 
     Attributes: ``map``, ``rotations``, ``unit_cost``, ``num_states`` (S),
     ``build_seconds`` (cumulative time spent computing tables, not loading them),
     ``computed_goals`` (cumulative number of goals computed), ``from_cache`` (the full
-    table was read from ``cache_dir``).
+    table was read from ``cache_dir``), ``costs_version`` (how many times the costs were
+    set since construction).
     """
 
     def __init__(
@@ -257,7 +272,10 @@ class HeuristicTable:
         budget_bytes: int = DEFAULT_BUDGET_BYTES,
         cache_dir: str | Path | None = None,
         unit_cost: bool = False,
+        lazy: bool = False,
     ) -> None:
+        if lazy and cache_dir is not None:
+            raise ValueError("HeuristicTable: a lazy table is never cached; give no cache_dir")
         self.map = map
         self.rotations = bool(rotations)
         self.unit_cost = bool(unit_cost)
@@ -266,6 +284,11 @@ class HeuristicTable:
         self.build_seconds = 0.0
         self.computed_goals = 0
         self.from_cache = False
+        self.costs_version = 0
+        # The costs_version each goal's row was computed for (meaningful while it is held;
+        # -1: a lazy table's row not computed yet).
+        self._row_version = np.zeros(V, dtype=np.int64)
+        self._unfilled = False  # a lazy table with rows not computed yet
 
         if self.unit_cost:
             self._w = None
@@ -275,12 +298,15 @@ class HeuristicTable:
                 raise GuidanceError("HeuristicTable: a guidance graph w is needed unless unit_cost")
             self._w = validate(w, map)
             cost_key = cost_digest(self._w)
-        build = reversed_state_graph if self.rotations else reversed_vertex_graph
-        self._graph = build(map, self._w, self.unit_cost)
+        self._set_graph()
 
         row_bytes = self.num_states * 4
         self._all_goals = V * row_bytes <= budget_bytes
-        if self._all_goals:
+        if self._all_goals and lazy:
+            self._table = np.empty((V, self.num_states), dtype=np.float32)
+            self._row_version[:] = -1
+            self._unfilled = True
+        elif self._all_goals:
             self._table = self._full_table(cache_dir, cost_key)
         else:
             self._budget_rows = int(budget_bytes // row_bytes)
@@ -294,7 +320,8 @@ class HeuristicTable:
     # Public interface -------------------------------------------------------------------
     @property
     def all_goals(self) -> bool:
-        """True when the whole ``[V, S]`` table is held (computed at construction)."""
+        """True when the whole ``[V, S]`` table is held (computed at construction, or as
+        goals are first asked for in a lazy table)."""
         return self._all_goals
 
     @property
@@ -312,13 +339,15 @@ class HeuristicTable:
 
         Returns ``(table, row_of_agent)``: ``table`` is a C-contiguous float32 ``[R, S]``
         array and ``table[row_of_agent[i]]`` (int64) is ``h[goals[i]]``. In all-goals mode
-        ``table`` is the full table and ``row_of_agent`` equals ``goals``. In on-demand
-        mode ``table`` is the slot buffer; it is only valid until the next call to
-        :meth:`rows` or :meth:`lookup` (slots get reused, the buffer may be reallocated).
-        Do not write into ``table``.
+        ``table`` is the full table (a lazy one holds only the rows asked for so far) and
+        ``row_of_agent`` equals ``goals``. In on-demand mode ``table`` is the slot buffer;
+        it is only valid until the next call to :meth:`rows` or :meth:`lookup` (slots get
+        reused, the buffer may be reallocated). Do not write into ``table``.
         """
         goals = self._check_goals(goals)
         if self._all_goals:
+            if self._unfilled:
+                self._fill(goals)
             return self._table, goals
         slots = self._make_resident(goals)  # may reallocate the buffer: read it after
         return self._buffer, slots
@@ -327,13 +356,56 @@ class HeuristicTable:
         """``h[goal]`` as a read-only float32 array of shape ``[S]`` that stays valid."""
         goals = self._check_goals(np.array([goal]))
         if self._all_goals:
+            if self._unfilled:
+                self._fill(goals)
             row = self._table[int(goals[0])].view()
         else:
             row = self._buffer[int(self._make_resident(goals)[0])].copy()
         row.setflags(write=False)
         return row
 
+    def set_costs(self, w: np.ndarray) -> None:
+        """Take the guidance graph ``w`` as the new edge costs. Every row held goes stale
+        (served as it is until :meth:`refresh`); rows computed from now on use ``w``."""
+        if self.unit_cost:
+            raise GuidanceError("HeuristicTable: a unit-cost table has no edge costs to set")
+        self._w = validate(w, self.map)
+        self._set_graph()
+        self.costs_version += 1
+
+    def refresh(self, goals: np.ndarray) -> int:
+        """Recompute the stale rows among ``goals`` for the current costs, and compute a
+        lazy table's rows not computed yet (goals not held in on-demand mode are left to
+        :meth:`rows`, which computes them for the current costs). Returns how many rows
+        were computed. Like :meth:`rows`, this invalidates an on-demand ``table`` handed
+        out before."""
+        goals = self._check_goals(goals)
+        old = self._row_version[goals] < self.costs_version
+        if not old.any():  # the common case, every timestep: keep it cheap
+            return 0
+        stale = goals[old]
+        if stale.size > 1:
+            stale = np.unique(stale)
+        if not self._all_goals:
+            stale = stale[self._slot_of_goal[stale] >= 0]
+            if not stale.size:
+                return 0
+        if self._all_goals:
+            self._compute(stale, self._table, stale)
+            if self._unfilled:
+                self._unfilled = bool((self._row_version < 0).any())
+        else:
+            self._compute(stale, self._buffer, self._slot_of_goal[stale])
+        return int(stale.size)
+
     # All-goals mode ---------------------------------------------------------------------
+    def _fill(self, goals: np.ndarray) -> None:
+        """Compute a lazy table's rows of ``goals`` that are not computed yet."""
+        missing = np.unique(goals[self._row_version[goals] < 0])
+        if missing.size:
+            self._compute(missing, self._table, missing)
+            self._unfilled = bool((self._row_version < 0).any())
+
     def _full_table(self, cache_dir: str | Path | None, cost_key: str) -> np.ndarray:
         V, S = self.map.num_vertices, self.num_states
         path = None
@@ -348,7 +420,8 @@ class HeuristicTable:
                 self.from_cache = True
                 return table
         table = np.empty((V, S), dtype=np.float32)
-        self._compute(np.arange(V, dtype=np.int64), table)
+        goals = np.arange(V, dtype=np.int64)
+        self._compute(goals, table, goals)
         if path is not None:
             try:
                 _atomic_save(path, table)
@@ -382,9 +455,7 @@ class HeuristicTable:
                 self._slot_of_goal[self._goal_of_slot[evict]] = -1
                 self._goal_of_slot[evict] = -1
                 take = np.concatenate([take, evict])
-            rows = np.empty((missing.size, self.num_states), dtype=np.float32)
-            self._compute(missing, rows)
-            self._buffer[take] = rows
+            self._compute(missing, self._buffer, take)
             self._goal_of_slot[take] = missing
             self._slot_of_goal[missing] = take
             self._last_used[take] = self._tick
@@ -403,9 +474,41 @@ class HeuristicTable:
         )
 
     # Search -----------------------------------------------------------------------------
-    def _compute(self, goals: np.ndarray, out: np.ndarray) -> None:
-        """Fill ``out[i]`` with ``h[goals[i]]`` by Dijkstra on the reversed graph."""
+    def _set_graph(self) -> None:
+        """Set up the search for the current costs: each state's predecessors in the
+        forward graph (the edges of the reversed graph) and the bucket width."""
+        pred, cost, turn = _predecessors(self.map, self._w, self.rotations, self.unit_cost)
+        self._pred, self._pred_cost, self._turn_cost = pred, cost, turn
+        real = np.concatenate([cost[pred >= 0], turn])
+        least, most = (float(real.min()), float(real.max())) if real.size else (1.0, 1.0)
+        # A bucket spans at most the least edge cost, a little less so that rounding
+        # cannot let a state of the current bucket lower another of it (see _bucket_rows).
+        self._width = least * (1 - 1e-9)
+        ratio = most / self._width
+        self._bucket_mask = -1
+        if ratio + 2 <= _MAX_BUCKETS:
+            self._bucket_mask = (1 << int(np.ceil(np.log2(ratio + 2)))) - 1
+        self._graph = None  # scipy's CSR graph, built when the heap search needs it
+
+    def _compute(self, goals: np.ndarray, out: np.ndarray, at: np.ndarray) -> None:
+        """Fill ``out[at[i]]`` with ``h[goals[i]]`` by Dijkstra on the reversed graph."""
         start = time.perf_counter()
+        if self._bucket_mask >= 0:
+            _bucket_rows(self._pred, self._pred_cost, self._turn_cost, self._width,
+                         self._bucket_mask, goals, out, at)  # fmt: skip
+        else:
+            rows = np.empty((goals.size, self.num_states), dtype=np.float32)
+            self._heap_rows(goals, rows)
+            out[at] = rows
+        self._row_version[goals] = self.costs_version
+        self.build_seconds += time.perf_counter() - start
+        self.computed_goals += int(goals.size)
+
+    def _heap_rows(self, goals: np.ndarray, out: np.ndarray) -> None:
+        """scipy's Dijkstra, for costs too uneven for buckets."""
+        if self._graph is None:
+            build = reversed_state_graph if self.rotations else reversed_vertex_graph
+            self._graph = build(self.map, self._w, self.unit_cost)
         if self.rotations:
             # One multi-source search per goal from its four states (min_only gives one
             # [S] row). Batching goals through virtual source nodes measured no faster
@@ -421,8 +524,6 @@ class HeuristicTable:
             for a in range(0, goals.size, chunk):
                 part = goals[a : a + chunk]
                 out[a : a + part.size] = dijkstra(self._graph, directed=True, indices=part)
-        self.build_seconds += time.perf_counter() - start
-        self.computed_goals += int(goals.size)
 
     def _check_goals(self, goals: np.ndarray) -> np.ndarray:
         arr = np.asarray(goals)
@@ -433,6 +534,124 @@ class HeuristicTable:
         if arr.size and (arr.min() < 0 or arr.max() >= V):
             raise IndexError(f"goal vertex out of range [0, {V}): {arr.min()}..{arr.max()}")
         return arr
+
+
+def _predecessors(
+    map: Map, w: np.ndarray | None, rotations: bool, unit_cost: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The edges of the reversed graph, in the compact form the bucket search reads:
+    ``pred[S, K]`` (int32, -1: none) and ``cost[S, K]``, the states with an edge into
+    each state and its cost, and ``turn[V]``, the cost of a turn at each vertex.
+
+    With rotations (the edges of :func:`reversed_state_graph`) K = 1, the state behind,
+    and the turns into ``(v, o)`` come from ``(v, o +- 1)`` at ``turn[v]``; without (those
+    of :func:`reversed_vertex_graph`) K = 4, the neighbours, and ``turn`` is empty. A
+    small working set matters: a table refreshed online searches with cold caches."""
+    V = map.num_vertices
+    nbr = map.nbr.astype(np.int64)
+    costs = np.ones((V, 5)) if unit_cost else w
+    assert costs is not None
+    if rotations:
+        v = np.repeat(np.arange(V, dtype=np.int64), 4)
+        o = np.tile(np.arange(4, dtype=np.int64), V)
+        behind = nbr[v, (o + 2) % 4]  # FW from (behind, o) enters (v, o): grids are symmetric
+        has = behind >= 0
+        pred = np.where(has, 4 * behind + o, -1)[:, None]
+        cost = np.where(has, costs[np.maximum(behind, 0), o], np.inf)[:, None]
+        turn = costs[:, WAIT]
+    else:
+        pred = nbr  # u = nbr[v, d] enters v towards the opposite direction
+        d = np.arange(4)
+        cost = np.where(nbr >= 0, costs[np.maximum(nbr, 0), (d + 2) % 4], np.inf)
+        turn = np.zeros(0)
+    return (
+        np.ascontiguousarray(pred, dtype=np.int32),
+        np.ascontiguousarray(cost, dtype=np.float64),
+        np.ascontiguousarray(turn, dtype=np.float64),
+    )
+
+
+def compile_search() -> None:
+    """Compile the bucket search (or load it from numba's cache) now, so that the first
+    table computed inside a timed run, such as online guidance's first update, is not
+    billed for it."""
+    one = np.zeros((1, 1), dtype=np.float32)
+    pred, cost = np.full((1, 1), -1, dtype=np.int32), np.ones((1, 1))
+    zero = np.zeros(1, dtype=np.int64)
+    _bucket_rows(pred, cost, np.zeros(0), 1.0, 3, zero, one, zero)
+
+
+@njit(cache=True)
+def _bucket_rows(pred, cost, turn, width, mask, goals, out, at):  # pragma: no cover
+    """Dijkstra with a bucket queue (Dinitz): ``out[at[i]]`` = least costs to the states
+    of goal vertex ``goals[i]`` (its four ``(v, o)`` with turns, else the vertex) from
+    every state, over the edges of the reversed graph (see :func:`_predecessors`).
+
+    Bucket ``b`` holds states with tentative distance in ``[b, b + 1) * width``. With
+    ``width`` below the least edge cost no state of the lowest bucket can lower another
+    of it, so the one taken first is final whatever the order inside a bucket: every
+    distance is the least over the edges of ``dist + cost`` in float64, the same value
+    any Dijkstra finds. ``mask + 1`` buckets (a power of two, more than largest cost /
+    width + 1) are reused in a ring, each a stack of entries; a state pushed again when
+    its distance drops leaves an old entry behind, skipped once the state is done.
+    """
+    num, fan = pred.shape
+    per_goal = 4 if turn.size else 1
+    dist = np.empty(num)
+    done = np.empty(num, dtype=np.bool_)
+    # Each state is scanned once and pushes at most fan entries, plus two turns.
+    cap = num * (fan + (2 if turn.size else 0)) + per_goal
+    state = np.empty(cap, dtype=np.int32)
+    below = np.empty(cap, dtype=np.int32)  # the entry under it in its bucket, or -1
+    top = np.full(mask + 1, -1, dtype=np.int32)
+    inv = 1.0 / width
+    for i in range(goals.size):
+        dist[:] = np.inf
+        done[:] = False
+        used = 0
+        for source in range(per_goal * goals[i], per_goal * (goals[i] + 1)):
+            dist[source] = 0.0
+            state[used], below[used] = source, top[0]
+            top[0] = used
+            used += 1
+        pending = used
+        b = 0
+        while pending > 0:
+            slot = b & mask
+            while top[slot] >= 0:
+                e = top[slot]
+                top[slot] = below[e]
+                pending -= 1
+                u = state[e]
+                if done[u]:
+                    continue
+                done[u] = True
+                d = dist[u]
+                for k in range(fan):
+                    t = pred[u, k]
+                    if t < 0:
+                        continue
+                    nd = d + cost[u, k]
+                    if nd < dist[t]:
+                        dist[t] = nd
+                        q = np.int64(nd * inv) & mask
+                        state[used], below[used] = t, top[q]
+                        top[q] = used
+                        used += 1
+                        pending += 1
+                if turn.size:  # from (v, o -+ 1) into u = (v, o), both at turn[v]
+                    nd = d + turn[u >> 2]
+                    q = np.int64(nd * inv) & mask
+                    for t in ((u & ~3) | ((u + 1) & 3), (u & ~3) | ((u + 3) & 3)):
+                        if nd < dist[t]:
+                            dist[t] = nd
+                            state[used], below[used] = t, top[q]
+                            top[q] = used
+                            used += 1
+                            pending += 1
+            b += 1
+        for s in range(num):
+            out[at[i], s] = dist[s]
 
 
 def _try_load(path: Path, shape: tuple[int, int]) -> np.ndarray | None:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sjrl import guidance
-from sjrl.grid import Map
+from sjrl.grid import Map, load_map
 from sjrl.guidance import GuidanceError, HeuristicTable
 
 E, S, W, N, WAIT = 0, 1, 2, 3, 4
@@ -285,3 +285,114 @@ def test_bad_goals_and_bad_costs() -> None:
         h.rows(np.array([0.5]))
     with pytest.raises(GuidanceError, match="expected shape"):
         HeuristicTable(m, np.ones((3, 5)), rotations=True)
+
+
+# The bucket search against scipy, and new costs ---------------------------------------
+
+
+def scipy_rows(m: Map, w: np.ndarray | None, rotations: bool, unit_cost: bool = False):
+    """Every goal's row by scipy's Dijkstra on the module's reversed graphs (float32)."""
+    from scipy.sparse.csgraph import dijkstra
+
+    if rotations:
+        graph = guidance.reversed_state_graph(m, w, unit_cost)
+        return np.stack([
+            dijkstra(graph, directed=True, indices=4 * g + np.arange(4), min_only=True)
+            for g in range(m.num_vertices)
+        ]).astype(np.float32)  # fmt: skip
+    graph = guidance.reversed_vertex_graph(m, w, unit_cost)
+    return dijkstra(graph, directed=True, indices=np.arange(m.num_vertices)).astype(np.float32)
+
+
+@pytest.mark.parametrize("rotations", [True, False])
+@pytest.mark.parametrize("costs", ["random", "expert", "unit"])
+def test_bucket_search_gives_scipys_rows_exactly(rotations: bool, costs: str) -> None:
+    m = Map.from_text(RANDOM)
+    w = guidance.expert(m) if costs == "expert" else random_costs(m, seed=3)
+    unit = costs == "unit"
+    h = HeuristicTable(m, w, rotations=rotations, unit_cost=unit)
+    goals = np.arange(m.num_vertices)
+    np.testing.assert_array_equal(h.rows(goals)[0], scipy_rows(m, w, rotations, unit))
+
+
+@pytest.mark.parametrize("rotations", [True, False])
+def test_bucket_search_with_congestion_costs(rotations: bool) -> None:
+    # Costs as online guidance makes them: the uniform 5.5 plus 10 x a waiting fraction.
+    m = load_map("random:16x16,0.2,seed=1")
+    rng = np.random.default_rng(9)
+    w = guidance.uniform(m)
+    w[:, :4] += 10 * rng.random((m.num_vertices, 4)) * (rng.random((m.num_vertices, 4)) < 0.3)
+    h = HeuristicTable(m, w, rotations=rotations)
+    np.testing.assert_array_equal(h.rows(np.arange(m.num_vertices))[0],
+                                  scipy_rows(m, w, rotations))  # fmt: skip
+
+
+@pytest.mark.parametrize("rotations", [True, False])
+def test_very_uneven_costs_take_scipys_heap(rotations: bool, monkeypatch) -> None:
+    m = Map.from_text(RANDOM)
+    w = random_costs(m, seed=4)
+    v = int(np.flatnonzero(m.nbr[:, E] >= 0)[0])
+    w[v, E] = 1e-3  # largest / least cost beyond the bucket ring's size
+    monkeypatch.setattr(guidance, "_bucket_rows", None)  # would fail if called
+    h = HeuristicTable(m, w, rotations=rotations)
+    np.testing.assert_array_equal(h.rows(np.arange(m.num_vertices))[0],
+                                  scipy_rows(m, w, rotations))  # fmt: skip
+
+
+def test_new_costs_go_stale_until_refreshed() -> None:
+    m = Map.from_text(RANDOM)
+    w0, w1 = random_costs(m, seed=5), random_costs(m, seed=6)
+    h = HeuristicTable(m, w0, rotations=True)
+    before = h.rows(np.arange(m.num_vertices))[0].copy()
+    h.set_costs(w1)
+    assert h.costs_version == 1
+    fresh = HeuristicTable(m, w1, rotations=True)
+    np.testing.assert_array_equal(h.lookup(2), before[2])  # stale rows are served as held
+    assert h.refresh(np.array([2, 7, 2])) == 2
+    assert h.refresh(np.array([7, 2])) == 0  # refreshed already
+    np.testing.assert_array_equal(h.lookup(2), fresh.lookup(2))
+    np.testing.assert_array_equal(h.lookup(7), fresh.lookup(7))
+    np.testing.assert_array_equal(h.lookup(3), before[3])
+    assert not np.array_equal(fresh.lookup(3), before[3])
+    with pytest.raises(GuidanceError, match="expected shape"):
+        h.set_costs(np.ones((2, 5)))
+    with pytest.raises(GuidanceError, match="unit-cost"):
+        HeuristicTable(m, None, rotations=True, unit_cost=True).set_costs(w1)
+
+
+def test_lazy_table_computes_rows_when_first_asked(tmp_path) -> None:
+    m = Map.from_text(RANDOM)
+    w0, w1 = random_costs(m, seed=5), random_costs(m, seed=6)
+    full0, full1 = HeuristicTable(m, w0, rotations=True), HeuristicTable(m, w1, rotations=True)
+    h = HeuristicTable(m, w0, rotations=True, lazy=True)
+    assert h.all_goals and h.computed_goals == 0
+    table, row = h.rows(np.array([3, 5, 3]))
+    assert h.computed_goals == 2
+    np.testing.assert_array_equal(table[row], full0.rows(np.array([3, 5, 3]))[0][[3, 5, 3]])
+    np.testing.assert_array_equal(h.lookup(6), full0.lookup(6))
+    h.set_costs(w1)
+    assert h.refresh(np.array([3, 9])) == 2  # 3 is stale, 9 not computed yet
+    np.testing.assert_array_equal(h.lookup(9), full1.lookup(9))
+    np.testing.assert_array_equal(h.lookup(3), full1.lookup(3))
+    np.testing.assert_array_equal(h.lookup(5), full0.lookup(5))  # stale until refreshed
+    np.testing.assert_array_equal(h.lookup(1), full1.lookup(1))  # new: the new costs
+    assert h.computed_goals == 6
+    with pytest.raises(ValueError, match="never cached"):
+        HeuristicTable(m, w0, rotations=True, lazy=True, cache_dir=tmp_path)
+
+
+def test_on_demand_new_costs() -> None:
+    m = Map.from_text(RANDOM)
+    w0, w1 = random_costs(m, seed=7), random_costs(m, seed=8)
+    full0, full1 = HeuristicTable(m, w0, rotations=True), HeuristicTable(m, w1, rotations=True)
+    h = HeuristicTable(m, w0, rotations=True, budget_bytes=3 * full0.num_states * 4)
+    assert not h.all_goals
+    h.rows(np.array([1, 4]))
+    h.set_costs(w1)
+    table, row = h.rows(np.array([1, 5]))  # 1 is held (stale), 5 is computed for w1
+    np.testing.assert_array_equal(table[row[0]], full0.lookup(1))
+    np.testing.assert_array_equal(table[row[1]], full1.lookup(5))
+    assert h.refresh(np.array([1, 4, 5, 9])) == 2  # 1 and 4 held and stale; 9 not held
+    table, row = h.rows(np.array([1, 4, 9]))
+    for i, g in enumerate([1, 4, 9]):
+        np.testing.assert_array_equal(table[row[i]], full1.lookup(g))

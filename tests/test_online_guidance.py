@@ -11,7 +11,7 @@ from sjrl import cli
 from sjrl.episode import Episode
 from sjrl.grid import Map
 from sjrl.guidance import HeuristicTable, resolve
-from sjrl.planners.online import MEMORY, OnlineGuidance
+from sjrl.planners.online import MEMORY, GuidanceAdapter, OnlineGuidance
 
 # A corridor with a side room: 12 agents crowd it, so some wait every timestep.
 CORRIDOR = """
@@ -53,7 +53,15 @@ def test_the_graph_adapts_at_each_period_to_the_waits_seen():
     assert np.array_equal(ep.planner.guidance, expected)
     assert (ep.planner.guidance[:, :4] > base[:, :4]).any()  # somebody waited somewhere
     assert np.isinf(ep.planner.guidance[:, :4][np.isinf(base[:, :4])]).all()  # no edge stays
-    assert ep.planner.heuristic is not table  # rebuilt for the new costs
+    # The planner has its own table now; the goals in use have rows for the new costs,
+    # and the table it was given (shared between seeds) is untouched.
+    assert ep.planner.heuristic is not table
+    goals = ep.world.goal
+    fresh = HeuristicTable(ep.world.map, expected, True)
+    mine, row = ep.planner.heuristic.rows(goals)
+    np.testing.assert_array_equal(mine[row], fresh.rows(goals)[0][goals])
+    given = HeuristicTable(ep.world.map, base, True)
+    np.testing.assert_array_equal(table.rows(goals)[0][goals], given.rows(goals)[0][goals])
 
 
 def test_online_guidance_is_reproducible_and_changes_the_plan():
@@ -62,6 +70,33 @@ def test_online_guidance_is_reproducible_and_changes_the_plan():
     fixed = episode(None).run(80).world.to_trace()
     assert a == b
     assert a["states"] != fixed["states"]
+
+
+def test_rows_refreshed_on_demand_plan_as_a_table_rebuilt_at_each_update(monkeypatch):
+    # The adapter recomputes a goal's row only when an agent has that goal; the plan is
+    # the same as with a whole new table at every update (its first implementation).
+    lazy = episode(OnlineGuidance(period=6, weight=3.0)).run(60)
+    rebuilt = lazy.planner.adapter.updates * lazy.world.map.num_vertices
+    assert lazy.planner.heuristic.computed_goals < rebuilt
+
+    def rebuild(self, world, planner):
+        if world.t and world.t % self.settings.period == 0:
+            recent = (world.wait_count - self.waits_then) / self.settings.period
+            self.waits_then = world.wait_count.copy()
+            self.congestion = MEMORY * self.congestion + (1 - MEMORY) * recent
+            nbr = world.map.nbr
+            w = self.base.copy()
+            w[:, :4] += self.settings.weight * np.where(
+                nbr >= 0, self.congestion[np.maximum(nbr, 0)], 0.0
+            )
+            planner.guidance = w
+            planner.heuristic = HeuristicTable(world.map, w, planner.rotates)
+            self.updates += 1
+
+    monkeypatch.setattr(GuidanceAdapter, "update", rebuild)
+    whole = episode(OnlineGuidance(period=6, weight=3.0)).run(60)
+    assert whole.planner.adapter.updates == lazy.planner.adapter.updates == 9
+    assert lazy.world.to_trace() == whole.world.to_trace()
 
 
 @pytest.mark.parametrize(("period", "weight"), [(0, 1.0), (-3, 1.0), (4, -1.0)])

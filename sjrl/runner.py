@@ -61,10 +61,12 @@ def cache_dir() -> Path | None:
 class Setup:
     """What every seed of a scenario shares: the map, guidance and heuristic table.
 
-    ``heuristic_s`` is the time spent computing the table at construction (0 when it was
-    read from the cache, then ``heuristic_cached`` is True). ``guidance_source`` names
-    where ``guidance`` came from: ``[planner] guidance``, or the checkpoint whose trained
-    graph replaced it.
+    ``heuristic_s`` is the time spent computing heuristic rows before the first seed: at
+    construction (0 when the table was read from the cache, then ``heuristic_cached`` is
+    True) and for the goals of the warm-up timestep (with many agents on a large map, the
+    bulk: one row per agent's goal). ``prepare_s`` is the whole preparation.
+    ``guidance_source`` names where ``guidance`` came from: ``[planner] guidance``, or the
+    checkpoint whose trained graph replaced it.
     """
 
     map: Map
@@ -102,9 +104,9 @@ def prepare(scenario: Scenario, warm_up: bool = True) -> Setup:
             guidance, guidance_source = trained_guidance, str(scenario.planner.checkpoint)
     rotations = get_model(scenario.model).rotates
     heuristic = HeuristicTable(grid_map, guidance, rotations, cache_dir=cache_dir())
-    heuristic_s = heuristic.build_seconds
     if warm_up:
         _warm_up(scenario, grid_map, guidance, heuristic, policy, problem)
+    heuristic_s = heuristic.build_seconds
     return Setup(
         map=grid_map,
         guidance=guidance,
@@ -446,6 +448,7 @@ def _summarize(
     summary["heuristic_s"] = setup.heuristic_s + sum(r["heuristic_s"] for r in results)
     summary["heuristic_cached"] = setup.heuristic_cached
     summary["heuristic_mode"] = "all-goals" if setup.heuristic.all_goals else "on-demand"
+    summary["prepare_s"] = setup.prepare_s
     summary["time_course"] = _course_summary(scenario, results)
     if "physical" in results[0]:
         summary["execution"] = scenario.to_dict()["execution"]
@@ -547,7 +550,8 @@ def format_summary(summary: dict[str, Any]) -> str:
         lines.append(format_physical(summary))
     cache = "cached" if summary["heuristic_cached"] else f"{summary['heuristic_s']:.2f} s"
     lines.append(
-        f"heuristic: {cache}; wall {summary['total_wall_s']:.2f} s on "
+        f"heuristic: {cache}; preparation {summary['prepare_s']:.2f} s (map, heuristic, "
+        f"warm-up timestep); wall {summary['total_wall_s']:.2f} s on "
         f"{summary['jobs']} process{'es' if summary['jobs'] > 1 else ''}"
     )
     return "\n".join(lines)

@@ -54,7 +54,7 @@ mode = "physics"
 
 # Figures that measure time, not the simulation: they differ between any two runs.
 TIMINGS = ("wall_s", "total_wall_s", "planner_ms_per_step", "planner_ms_max", "heuristic_s",
-           "heuristic_cached", "realtime_factor", "jobs")  # fmt: skip
+           "heuristic_cached", "realtime_factor", "jobs", "prepare_s")  # fmt: skip
 
 
 @pytest.fixture(autouse=True)

@@ -136,3 +136,35 @@ def assert_one_line_error(code: int, err: str, *fragments: str) -> None:
     assert "Traceback" not in err
     for fragment in fragments:
         assert fragment in lines[0], (fragment, lines[0])
+
+
+# A tiny grid scenario (three seeds, seconds) and a tiny physical one, for command tests.
+TINY = """\
+[map]
+generator = "random:10x10,0.1,seed=1"
+
+[agents]
+count = 8
+
+[planner]
+guidance = "expert"
+
+[run]
+steps = 30
+seeds = [0, 1, 2]
+"""
+
+PHYSICS = """\
+[map]
+generator = "warehouse:rows=1,cols=2"
+
+[agents]
+count = 6
+
+[run]
+steps = 16
+seeds = 1
+
+[execution]
+mode = "physics"
+"""

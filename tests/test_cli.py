@@ -15,28 +15,13 @@ import tomllib
 from pathlib import Path
 
 import pytest
-from conftest import assert_one_line_error, run_cli
+from conftest import TINY, assert_one_line_error, run_cli
 
 from sjrl import cli, gate, runner
 from sjrl.scenario import load_scenario
 from sjrl.trace import read_trace, write_trace
 
 ROOT = Path(__file__).resolve().parents[1]
-
-TINY = """\
-[map]
-generator = "random:10x10,0.1,seed=1"
-
-[agents]
-count = 8
-
-[planner]
-guidance = "expert"
-
-[run]
-steps = 30
-seeds = [0, 1, 2]
-"""
 
 
 @pytest.fixture(autouse=True)

@@ -11,22 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_one_line_error, run_cli
-
-PHYSICS = """\
-[map]
-generator = "warehouse:rows=1,cols=2"
-
-[agents]
-count = 6
-
-[run]
-steps = 16
-seeds = 1
-
-[execution]
-mode = "physics"
-"""
+from conftest import PHYSICS, assert_one_line_error, run_cli
 
 GRID = """\
 [map]

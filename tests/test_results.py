@@ -16,41 +16,11 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import assert_one_line_error, run_cli
+from conftest import PHYSICS, TINY, assert_one_line_error, run_cli
 
 from sjrl.errors import UsageError
 from sjrl.pool import map_units
 from sjrl.results import ResultsFile, config_digest, load_done, unit_id
-
-TINY = """\
-[map]
-generator = "random:10x10,0.1,seed=1"
-
-[agents]
-count = 8
-
-[planner]
-guidance = "expert"
-
-[run]
-steps = 30
-seeds = [0, 1, 2]
-"""
-
-PHYSICS = """\
-[map]
-generator = "warehouse:rows=1,cols=2"
-
-[agents]
-count = 6
-
-[run]
-steps = 16
-seeds = 1
-
-[execution]
-mode = "physics"
-"""
 
 # Figures that measure time, not the simulation: they differ between any two runs.
 TIMINGS = ("wall_s", "total_wall_s", "planner_ms_per_step", "planner_ms_max", "heuristic_s",

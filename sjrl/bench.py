@@ -5,8 +5,10 @@ Suites, each printing a table and optionally adding to one JSON file:
 - ``speed``: heuristic tables for warehouse_small, then causal_pibt (r2) and pibt
   (standard, rotation) at 256 agents for 512 steps on warehouse_small, and on
   random-32-32-20 for comparison with other implementations;
-- ``large``: causal_pibt on warehouse_large with 1,000 agents and on-demand tables,
-  with the peak memory of the process;
+- ``large``: causal_pibt (r2) on warehouse_large and sortation_large at
+  ``--large-agents`` (1,000 and 10,000) agents for ``--large-steps`` (1,000) timesteps
+  with on-demand tables, each case in a process of its own: planner time per timestep,
+  the first timestep (every agent's first table), heuristic seconds and peak memory;
 - ``throughput``: mean and std over seeds of every planner/model pair with uniform and
   expert guidance on warehouse_small and sortation_small;
 - ``learning``: agent-policy inference per timestep at ``--agents`` on warehouse_small
@@ -46,6 +48,7 @@ from sjrl.errors import GuidanceError, UsageError
 from sjrl.guidance import HeuristicTable, resolve
 from sjrl.kinematics import get_model
 from sjrl.planners.online import OnlineGuidance
+from sjrl.pool import in_fresh_process
 from sjrl.timecourse import DEFAULT_WINDOW, time_course, world_record
 
 TRAIN_MAP = "warehouse:rows=2,cols=4"  # scenarios/train_small_warehouse.toml's map
@@ -99,8 +102,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--steady-maps", nargs="+", default=list(PAPER_MAPS), metavar="MAP",
         help="maps of the steady suite: names, files or generators (default: the paper's six)",
     )  # fmt: skip
-    parser.add_argument("--large-agents", type=int, default=1000, help="agents on warehouse_large")
-    parser.add_argument("--large-steps", type=int, default=200, help="timesteps on warehouse_large")
+    parser.add_argument("--large-agents", type=_positive_int, nargs="+", default=[1000, 10_000],
+                        help="agent counts on the large maps")  # fmt: skip
+    parser.add_argument("--large-steps", type=_positive_int, default=1000,
+                        help="timesteps on the large maps")  # fmt: skip
     parser.add_argument(
         "--maps",
         type=Path,
@@ -229,14 +234,30 @@ def speed_suite(args) -> list[dict]:
     return rows
 
 
+LARGE_MAPS = ("warehouse_large", "sortation_large")
+
+
 def large_suite(args) -> list[dict]:
-    map_ = find_map("warehouse_large", args.maps)
+    rows = []
+    for map_name in LARGE_MAPS:
+        for agents in args.large_agents:
+            unit = (map_name, args.maps, agents, args.large_steps)
+            rows.append(in_fresh_process(_large_case, unit))
+            print(f"  {map_name} N={agents}: first step {rows[-1]['planner_ms_first_step']:.0f} "
+                  f"ms, {rows[-1]['planner_ms_per_step']:.1f} ms/step", flush=True)  # fmt: skip
+    return rows
+
+
+def _large_case(unit) -> dict:
+    """One large case, run in a process of its own (its peak memory is the case's)."""
+    map_name, maps_dir, agents, steps = unit
+    map_ = find_map(map_name, maps_dir)
     t0 = time.perf_counter()
-    r = timed_run(map_, "r2", "causal_pibt", args.large_agents, args.large_steps)
+    r = timed_run(map_, "r2", "causal_pibt", agents, steps)
     r["wall_s"] = time.perf_counter() - t0
     # ru_maxrss is in KiB on Linux.
     r["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    return [{"case": "causal_pibt (r2), on-demand tables", **r}]
+    return {"case": "causal_pibt (r2), on-demand tables", **r}
 
 
 def _seed_runs(map_, tables, planner, model, guidance, agents, steps, seeds, **options):

@@ -91,3 +91,11 @@ def map_units(
     finally:
         if bar is not None:
             bar.close()
+
+
+def in_fresh_process(fn: Callable[[Any], Any], unit: Any) -> Any:
+    """``fn(unit)`` in a process of its own (forked where that is the default above), so
+    that what it measures about its process (peak memory) is its own."""
+    context = multiprocessing.get_context(START_METHOD)
+    with ProcessPoolExecutor(1, mp_context=context) as pool:
+        return pool.submit(fn, unit).result()

@@ -135,3 +135,22 @@ def test_steady_suite_reports_the_time_course_of_every_planner(tmp_path, capsys)
         assert r["first_512"]["mean"] >= 0 and set(r["verdicts"]) <= {"ok", "livelock", "gridlock"}
     causal = rows[0]
     assert causal["steady_throughput"]["mean"] > 0 and causal["verdicts"] == ["ok", "ok"]
+
+
+def test_large_suite_runs_both_maps_at_every_count_each_in_its_own_process(tmp_path, capsys):
+    # Small stand-ins named like the large maps (--maps DIR), so that the test takes seconds.
+    for name in bench.LARGE_MAPS:
+        (tmp_path / f"{name}.map").write_text(
+            "type octile\nheight 6\nwidth 8\nmap\n" + "........\n" * 6
+        )
+    out = tmp_path / "large.json"
+    args = ["--maps", str(tmp_path), "--large-agents", "4", "8", "--large-steps", "5"]
+    code = cli.main(["bench", "--suite", "large", *args, "--cpu", "-1", "--json", str(out)])
+    assert code == 0
+    rows = json.loads(out.read_text())["large"]
+    assert [(r["map"], r["agents"]) for r in rows] == [
+        (name, n) for name in bench.LARGE_MAPS for n in (4, 8)
+    ]
+    assert all(r["steps"] == 5 and r["peak_rss_mb"] > 0 for r in rows)
+    assert all(r["planner_ms_first_step"] > 0 and r["heuristic_s"] >= 0 for r in rows)
+    assert "first step" in capsys.readouterr().out

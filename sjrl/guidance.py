@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 import tempfile
 import time
 import warnings
@@ -47,6 +48,10 @@ DEFAULT_BUDGET_BYTES = 512 * 2**20
 
 MIN_SLOTS = 16
 """Smallest slot buffer of an on-demand table (when the budget allows it)."""
+
+# A call that computes this many rows draws a progress bar (on a terminal), in chunks.
+PROGRESS_ROWS = 512
+PROGRESS_CHUNK = 64
 
 # Float64 scratch that one batched vertex-graph Dijkstra call may allocate.
 _SCRATCH_BYTES = 32 * 2**20
@@ -282,6 +287,7 @@ class HeuristicTable:
         V = map.num_vertices
         self.num_states = 4 * V if self.rotations else V
         self.build_seconds = 0.0
+        self.show_progress = sys.stderr.isatty()  # for long computations (_compute)
         self.computed_goals = 0
         self.from_cache = False
         self.costs_version = 0
@@ -491,6 +497,21 @@ class HeuristicTable:
         self._graph = None  # scipy's CSR graph, built when the heap search needs it
 
     def _compute(self, goals: np.ndarray, out: np.ndarray, at: np.ndarray) -> None:
+        """Fill ``out[at[i]]`` with ``h[goals[i]]``; a call of :data:`PROGRESS_ROWS` rows
+        or more (a whole table, or the first timestep of thousands of agents, which can
+        take a minute) draws a progress bar when ``show_progress`` (stderr is a terminal)."""
+        if goals.size < PROGRESS_ROWS or not self.show_progress:
+            self._compute_rows(goals, out, at)
+            return
+        from tqdm import tqdm
+
+        with tqdm(total=goals.size, unit="row", desc="heuristic rows", file=sys.stderr,
+                  leave=False) as bar:  # fmt: skip
+            for a in range(0, goals.size, PROGRESS_CHUNK):
+                self._compute_rows(goals[a : a + PROGRESS_CHUNK], out, at[a : a + PROGRESS_CHUNK])
+                bar.update(min(PROGRESS_CHUNK, goals.size - a))
+
+    def _compute_rows(self, goals: np.ndarray, out: np.ndarray, at: np.ndarray) -> None:
         """Fill ``out[at[i]]`` with ``h[goals[i]]`` by Dijkstra on the reversed graph."""
         start = time.perf_counter()
         if self._bucket_mask >= 0:

@@ -396,3 +396,18 @@ def test_on_demand_new_costs() -> None:
     table, row = h.rows(np.array([1, 4, 9]))
     for i, g in enumerate([1, 4, 9]):
         np.testing.assert_array_equal(table[row[i]], full1.lookup(g))
+
+
+def test_a_long_computation_draws_a_progress_bar_and_gives_the_same_rows(capsys):
+    m = load_map("warehouse_small")
+    w = guidance.uniform(m)
+    quiet = HeuristicTable(m, w, rotations=True, budget_bytes=10**6)
+    shown = HeuristicTable(m, w, rotations=True, budget_bytes=10**6)
+    shown.show_progress = True
+    goals = np.arange(600)  # above PROGRESS_ROWS: computed in chunks under a bar
+    table, row = shown.rows(goals)
+    rows = table[row].copy()
+    assert "heuristic rows" in capsys.readouterr().err
+    table, row = quiet.rows(goals)
+    assert np.array_equal(rows, table[row])
+    assert "heuristic rows" not in capsys.readouterr().err

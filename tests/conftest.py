@@ -9,8 +9,10 @@ left it had the random draw produced those cells.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from sjrl import guidance
 from sjrl.grid import Map
@@ -168,3 +170,19 @@ seeds = 1
 [execution]
 mode = "physics"
 """
+
+
+# The figures that `sjrl run --json` reports under "physical" (docs/cli.md).
+PHYSICAL_KEYS = (
+    "fidelity", "goals_per_min", "throughput_per_nominal_step", "grid_throughput",
+    "executed_over_planned", "min_clearance_m", "time_below_clearance_s", "contacts",
+    "near_misses", "adg_wait_s", "realtime_factor",
+)  # fmt: skip
+
+
+@pytest.fixture
+def tiny(tmp_path) -> Path:
+    """The tiny grid scenario as a file."""
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY)
+    return path

@@ -29,13 +29,6 @@ def _cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("SJRL_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cache"))
 
 
-@pytest.fixture
-def tiny(tmp_path) -> Path:
-    path = tmp_path / "tiny.toml"
-    path.write_text(TINY)
-    return path
-
-
 # sjrl run ------------------------------------------------------------------------------
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import PHYSICS, assert_one_line_error, run_cli
+from conftest import PHYSICAL_KEYS, PHYSICS, assert_one_line_error, run_cli
 
 GRID = """\
 [map]
@@ -24,12 +24,6 @@ count = 3
 steps = 4
 """
 
-# The figures that `sjrl run --json` reports under "physical" (docs/cli.md).
-PHYSICAL_KEYS = (
-    "fidelity", "goals_per_min", "throughput_per_nominal_step", "grid_throughput",
-    "executed_over_planned", "min_clearance_m", "time_below_clearance_s", "contacts",
-    "near_misses", "adg_wait_s", "realtime_factor",
-)  # fmt: skip
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ScriptedGoals, assert_one_line_error, run_cli
+from conftest import PHYSICAL_KEYS, ScriptedGoals, assert_one_line_error, run_cli
 
 from sjrl import cli, compare, execute
 from sjrl.errors import IllegalMove
@@ -32,13 +32,6 @@ count = 3
 steps = 8
 seeds = 1
 """
-
-# The figures that `sjrl run --json` reports under "physical" (as in test_cli_physics).
-PHYSICAL_KEYS = (
-    "fidelity", "goals_per_min", "throughput_per_nominal_step", "grid_throughput",
-    "executed_over_planned", "min_clearance_m", "time_below_clearance_s", "contacts",
-    "near_misses", "adg_wait_s", "realtime_factor",
-)  # fmt: skip
 
 
 @pytest.fixture(autouse=True)

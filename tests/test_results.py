@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import PHYSICS, TINY, assert_one_line_error, run_cli
+from conftest import PHYSICS, assert_one_line_error, run_cli
 
 from sjrl.errors import UsageError
 from sjrl.pool import map_units
@@ -30,13 +30,6 @@ TIMINGS = ("wall_s", "total_wall_s", "planner_ms_per_step", "planner_ms_max", "h
 @pytest.fixture(autouse=True)
 def _cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("SJRL_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cache"))
-
-
-@pytest.fixture
-def tiny(tmp_path) -> Path:
-    path = tmp_path / "tiny.toml"
-    path.write_text(TINY)
-    return path
 
 
 def figures(document):

@@ -286,13 +286,13 @@ class SjrlParallelEnv(ParallelEnv):
 
     def _observe(self) -> dict[str, dict[str, np.ndarray]]:
         world = self.world
-        table, row = self.heuristic.rows(world.goal)
+        h = self.heuristic.rows(world.goal)
         if self.planner is not None:
             busy = ~self.planner.free(world)
         else:
             busy = np.zeros(self.num_robots, dtype=bool)
-        views = self.builder.build(world, table, row, busy, self._priority)
-        cand = self.builder.candidate_features(world, table, row, self.guidance)
+        views = self.builder.build(world, h, busy, self._priority)
+        cand = self.builder.candidate_features(world, h, self.guidance)
         self._allowed = self._mask()
         mask = self._allowed.astype(np.int8)
         return {

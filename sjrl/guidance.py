@@ -5,14 +5,18 @@ vertex v towards E, S, W, N (``d = 0..3``) and ``w[v, 4]`` for waiting or rotati
 place. Edges that leave the map (``nbr[v, d] == -1``) hold ``np.inf`` so that misuse shows.
 
 A :class:`HeuristicTable` holds ``h[g][s]``, the least cost from state s to any state at
-goal vertex g, as float32. With rotations the states are ``s = 4*v + o`` and the forward
+goal vertex g. With rotations the states are ``s = 4*v + o`` and the forward
 edges are ``FW`` from ``(v, o)`` to ``(nbr[v, o], o)`` at ``w[v, o]`` and ``CR`` / ``CCR``
 to ``(v, o +- 1)`` at ``w[v, 4]``; without rotations the states are the vertices and a
 move from v to ``nbr[v, d]`` costs ``w[v, d]``. Tables are found by Dijkstra on the
 reversed graph (a compiled bucket queue; scipy.sparse.csgraph where the costs are too
 uneven for buckets), all goals at once where they fit a memory budget, else per goal on
-demand behind an LRU slot buffer. A table can take new costs (online guidance): its rows
-then go stale until refreshed; a lazy table computes each goal's row when first asked.
+demand behind an LRU slot buffer. Where every edge costs the same (uniform guidance, unit
+costs) a compiled breadth-first search counts each state's edges to the goal instead, and
+the table keeps the counts as uint16: half the memory of float32 and about three times
+faster to compute. Planners read either kind through :class:`CostRows`, as float32 costs.
+A table can take new costs (online guidance): its rows then go stale until refreshed; a
+lazy table computes each goal's row when first asked.
 """
 
 from __future__ import annotations
@@ -55,6 +59,9 @@ PROGRESS_CHUNK = 64
 
 # Float64 scratch that one batched vertex-graph Dijkstra call may allocate.
 _SCRATCH_BYTES = 32 * 2**20
+
+UNREACHED = np.iinfo(np.uint16).max
+"""A uint16 table's entry for a state that cannot reach the goal (read as inf)."""
 
 # Most buckets of the bucket-queue Dijkstra: it needs about (largest / smallest edge cost)
 # of them, and scans every bucket up to the largest distance; costs more uneven than this
@@ -244,12 +251,38 @@ def reversed_vertex_graph(map: Map, w: np.ndarray | None, unit_cost: bool = Fals
 # Heuristic tables ---------------------------------------------------------------------
 
 
+class CostRows:
+    """The cost-to-go rows of some goals, as :meth:`HeuristicTable.rows` hands them out.
+
+    ``at(states)`` reads ``h[goals[i]][states[i, ...]]`` for every goal i as float32 costs
+    (inf where the goal cannot be reached), ``states`` of shape ``[G]`` or ``[G, ...]``.
+    Underneath, ``table[row[i]]`` holds goal i's row: float32 costs, or (``levels`` given)
+    uint16 edge counts that ``levels`` turns into costs.
+    """
+
+    __slots__ = ("table", "row", "levels")
+
+    def __init__(self, table: np.ndarray, row: np.ndarray, levels: np.ndarray | None) -> None:
+        self.table, self.row, self.levels = table, row, levels
+
+    def at(self, states: np.ndarray) -> np.ndarray:
+        states = np.asarray(states)
+        row = self.row.reshape(self.row.shape + (1,) * max(states.ndim - 1, 0))
+        raw = self.table[row, states]
+        return raw if self.levels is None else self.levels[raw]
+
+    def costs(self) -> np.ndarray:
+        """The whole ``table`` as float32 costs (a copy where it holds edge counts)."""
+        return self.table if self.levels is None else self.levels[self.table]
+
+
 class HeuristicTable:
-    """Cost-to-go tables ``h[g][s]`` (float32) for goal vertices g, as the planners use them.
+    """Cost-to-go tables ``h[g][s]`` for goal vertices g, as the planners use them.
 
     ``rotations`` picks the state graph (``S = 4V`` states ``s = 4*v + o``) or the vertex
     graph (``S = V``). ``unit_cost=True`` counts every action as 1, giving ``dist(s, g)``
-    in timesteps regardless of ``w`` (``w`` may then be None).
+    in timesteps regardless of ``w`` (``w`` may then be None). Rows are float32 costs, or
+    uint16 edge counts where every edge costs the same (read through :class:`CostRows`).
 
     If the full ``[V, S]`` table fits ``budget_bytes`` every goal is computed at
     construction (and, with ``cache_dir``, saved to / loaded from a .npy named by map
@@ -262,7 +295,8 @@ class HeuristicTable:
     computed after it (first asked for) use the new costs at once. Tables are shared
     between seeds: a planner that changes costs builds its own.
 
-    Attributes: ``map``, ``rotations``, ``unit_cost``, ``num_states`` (S),
+    Attributes: ``map``, ``rotations``, ``unit_cost``, ``num_states`` (S), ``dtype``
+    (of the rows held: uint16 or float32),
     ``build_seconds`` (cumulative time spent computing tables, not loading them),
     ``computed_goals`` (cumulative number of goals computed), ``from_cache`` (the full
     table was read from ``cache_dir``), ``costs_version`` (how many times the costs were
@@ -305,11 +339,15 @@ class HeuristicTable:
             self._w = validate(w, map)
             cost_key = cost_digest(self._w)
         self._set_graph()
+        # Rows hold edge counts (uint16) while every edge costs self._levels_cost; the
+        # first costs that differ turn the table to float32 for good (set_costs).
+        self._levels_cost = self._uniform_cost
+        self._levels = None if self._levels_cost is None else _levels(self._levels_cost)
 
-        row_bytes = self.num_states * 4
+        row_bytes = self.num_states * self.dtype.itemsize
         self._all_goals = V * row_bytes <= budget_bytes
         if self._all_goals and lazy:
-            self._table = np.empty((V, self.num_states), dtype=np.float32)
+            self._table = np.empty((V, self.num_states), dtype=self.dtype)
             self._row_version[:] = -1
             self._unfilled = True
         elif self._all_goals:
@@ -319,7 +357,7 @@ class HeuristicTable:
             self._slot_of_goal = np.full(V, -1, dtype=np.int64)
             self._goal_of_slot = np.zeros(0, dtype=np.int64)
             self._last_used = np.zeros(0, dtype=np.int64)
-            self._buffer = np.zeros((0, self.num_states), dtype=np.float32)
+            self._buffer = np.zeros((0, self.num_states), dtype=self.dtype)
             self._tick = 0
             self._grow(max(1, min(MIN_SLOTS, self._budget_rows)))
 
@@ -331,6 +369,11 @@ class HeuristicTable:
         return self._all_goals
 
     @property
+    def dtype(self) -> np.dtype:
+        """The type of the rows held: uint16 edge counts or float32 costs."""
+        return np.dtype(np.float32 if self._levels is None else np.uint16)
+
+    @property
     def capacity(self) -> int:
         """How many goals' rows are held (V in all-goals mode)."""
         return self.map.num_vertices if self._all_goals else int(self._buffer.shape[0])
@@ -340,23 +383,24 @@ class HeuristicTable:
         """Bytes held by the table or slot buffer."""
         return int((self._table if self._all_goals else self._buffer).nbytes)
 
-    def rows(self, goals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Tables for the given goal vertices, in the form the numba planners take.
+    def rows(self, goals: np.ndarray) -> CostRows:
+        """The rows of the given goal vertices: ``rows(goals).at(states)`` is
+        ``h[goals[i]][states[i]]`` (see :class:`CostRows`).
 
-        Returns ``(table, row_of_agent)``: ``table`` is a C-contiguous float32 ``[R, S]``
-        array and ``table[row_of_agent[i]]`` (int64) is ``h[goals[i]]``. In all-goals mode
-        ``table`` is the full table (a lazy one holds only the rows asked for so far) and
-        ``row_of_agent`` equals ``goals``. In on-demand mode ``table`` is the slot buffer;
-        it is only valid until the next call to :meth:`rows` or :meth:`lookup` (slots get
-        reused, the buffer may be reallocated). Do not write into ``table``.
+        Underneath, ``table`` is a C-contiguous ``[R, S]`` array of :attr:`dtype` and
+        ``table[row[i]]`` (int64) holds ``h[goals[i]]``. In all-goals mode ``table`` is the
+        full table (a lazy one holds only the rows asked for so far) and ``row`` equals
+        ``goals``. In on-demand mode ``table`` is the slot buffer; it is only valid until
+        the next call to :meth:`rows` or :meth:`lookup` (slots get reused, the buffer may
+        be reallocated). Do not write into ``table``.
         """
         goals = self._check_goals(goals)
         if self._all_goals:
             if self._unfilled:
                 self._fill(goals)
-            return self._table, goals
+            return CostRows(self._table, goals, self._levels)
         slots = self._make_resident(goals)  # may reallocate the buffer: read it after
-        return self._buffer, slots
+        return CostRows(self._buffer, slots, self._levels)
 
     def lookup(self, goal: int) -> np.ndarray:
         """``h[goal]`` as a read-only float32 array of shape ``[S]`` that stays valid."""
@@ -364,9 +408,11 @@ class HeuristicTable:
         if self._all_goals:
             if self._unfilled:
                 self._fill(goals)
-            row = self._table[int(goals[0])].view()
+            row = self._table[int(goals[0])]
         else:
-            row = self._buffer[int(self._make_resident(goals)[0])].copy()
+            slot = int(self._make_resident(goals)[0])  # may replace the buffer: read it after
+            row = self._buffer[slot].copy()
+        row = row.view() if self._levels is None else self._levels[row]
         row.setflags(write=False)
         return row
 
@@ -377,6 +423,8 @@ class HeuristicTable:
             raise GuidanceError("HeuristicTable: a unit-cost table has no edge costs to set")
         self._w = validate(w, self.map)
         self._set_graph()
+        if self._levels is not None and self._uniform_cost != self._levels_cost:
+            self._hold_costs()
         self.costs_version += 1
 
     def refresh(self, goals: np.ndarray) -> int:
@@ -397,19 +445,30 @@ class HeuristicTable:
             if not stale.size:
                 return 0
         if self._all_goals:
-            self._compute(stale, self._table, stale)
+            self._compute(stale, stale)
             if self._unfilled:
                 self._unfilled = bool((self._row_version < 0).any())
         else:
-            self._compute(stale, self._buffer, self._slot_of_goal[stale])
+            self._compute(stale, self._slot_of_goal[stale])
         return int(stale.size)
+
+    def _hold_costs(self) -> None:
+        """Turn the rows held from edge counts into float32 costs, for good: the costs
+        are no longer one value (new costs, or a search too long for uint16)."""
+        held = self._table if self._all_goals else self._buffer
+        costs = self._levels[held]  # a lazy table's rows not computed yet stay unread
+        if self._all_goals:
+            self._table = costs
+        else:
+            self._buffer = costs
+        self._levels = self._levels_cost = None
 
     # All-goals mode ---------------------------------------------------------------------
     def _fill(self, goals: np.ndarray) -> None:
         """Compute a lazy table's rows of ``goals`` that are not computed yet."""
         missing = np.unique(goals[self._row_version[goals] < 0])
         if missing.size:
-            self._compute(missing, self._table, missing)
+            self._compute(missing, missing)
             self._unfilled = bool((self._row_version < 0).any())
 
     def _full_table(self, cache_dir: str | Path | None, cost_key: str) -> np.ndarray:
@@ -421,13 +480,14 @@ class HeuristicTable:
                 f"{'rot' if self.rotations else 'norot'}_{'unit' if self.unit_cost else 'w'}.npy"
             )
             path = Path(cache_dir) / name
-            table = _try_load(path, (V, S))
+            table = _try_load(path, (V, S), self.dtype)
             if table is not None:
                 self.from_cache = True
                 return table
-        table = np.empty((V, S), dtype=np.float32)
+        self._table = np.empty((V, S), dtype=self.dtype)
         goals = np.arange(V, dtype=np.int64)
-        self._compute(goals, table, goals)
+        self._compute(goals, goals)
+        table = self._table  # float32 if the search outgrew uint16 counts
         if path is not None:
             try:
                 _atomic_save(path, table)
@@ -443,7 +503,8 @@ class HeuristicTable:
         # 2x slack keeps recently used goals (e.g. alternating endpoints) across calls, but
         # never beyond the budget unless the call itself needs more rows than it allows.
         want = min(max(MIN_SLOTS, 2 * goals.size), max(1, self._budget_rows))
-        want = max(want, uniq.size)
+        if uniq.size > want:  # beyond the budget: room for every goal of calls this size
+            want = goals.size
         if want > self._buffer.shape[0]:
             self._grow(want)
 
@@ -461,7 +522,7 @@ class HeuristicTable:
                 self._slot_of_goal[self._goal_of_slot[evict]] = -1
                 self._goal_of_slot[evict] = -1
                 take = np.concatenate([take, evict])
-            self._compute(missing, self._buffer, take)
+            self._compute(missing, take)
             self._goal_of_slot[take] = missing
             self._slot_of_goal[missing] = take
             self._last_used[take] = self._tick
@@ -469,7 +530,7 @@ class HeuristicTable:
 
     def _grow(self, capacity: int) -> None:
         old = self._buffer.shape[0]
-        buffer = np.empty((capacity, self.num_states), dtype=np.float32)
+        buffer = np.empty((capacity, self.num_states), dtype=self.dtype)
         buffer[:old] = self._buffer
         self._buffer = buffer
         self._goal_of_slot = np.concatenate(
@@ -487,6 +548,7 @@ class HeuristicTable:
         self._pred, self._pred_cost, self._turn_cost = pred, cost, turn
         real = np.concatenate([cost[pred >= 0], turn])
         least, most = (float(real.min()), float(real.max())) if real.size else (1.0, 1.0)
+        self._uniform_cost = least if least == most else None
         # A bucket spans at most the least edge cost, a little less so that rounding
         # cannot let a state of the current bucket lower another of it (see _bucket_rows).
         self._width = least * (1 - 1e-9)
@@ -496,31 +558,37 @@ class HeuristicTable:
             self._bucket_mask = (1 << int(np.ceil(np.log2(ratio + 2)))) - 1
         self._graph = None  # scipy's CSR graph, built when the heap search needs it
 
-    def _compute(self, goals: np.ndarray, out: np.ndarray, at: np.ndarray) -> None:
-        """Fill ``out[at[i]]`` with ``h[goals[i]]``; a call of :data:`PROGRESS_ROWS` rows
-        or more (a whole table, or the first timestep of thousands of agents, which can
-        take a minute) draws a progress bar when ``show_progress`` (stderr is a terminal)."""
+    def _compute(self, goals: np.ndarray, at: np.ndarray) -> None:
+        """Fill row ``at[i]`` of the table or slot buffer with ``h[goals[i]]``; a call of
+        :data:`PROGRESS_ROWS` rows or more (a whole table, or the first timestep of
+        thousands of agents, which can take half a minute) draws a progress bar when
+        ``show_progress`` (stderr is a terminal)."""
         if goals.size < PROGRESS_ROWS or not self.show_progress:
-            self._compute_rows(goals, out, at)
+            self._compute_rows(goals, at)
             return
         from tqdm import tqdm
 
         with tqdm(total=goals.size, unit="row", desc="heuristic rows", file=sys.stderr,
                   leave=False) as bar:  # fmt: skip
             for a in range(0, goals.size, PROGRESS_CHUNK):
-                self._compute_rows(goals[a : a + PROGRESS_CHUNK], out, at[a : a + PROGRESS_CHUNK])
+                self._compute_rows(goals[a : a + PROGRESS_CHUNK], at[a : a + PROGRESS_CHUNK])
                 bar.update(min(PROGRESS_CHUNK, goals.size - a))
 
-    def _compute_rows(self, goals: np.ndarray, out: np.ndarray, at: np.ndarray) -> None:
-        """Fill ``out[at[i]]`` with ``h[goals[i]]`` by Dijkstra on the reversed graph."""
+    def _compute_rows(self, goals: np.ndarray, at: np.ndarray) -> None:
+        """Fill row ``at[i]`` with ``h[goals[i]]`` by a search of the reversed graph."""
         start = time.perf_counter()
-        if self._bucket_mask >= 0:
-            _bucket_rows(self._pred, self._pred_cost, self._turn_cost, self._width,
-                         self._bucket_mask, goals, out, at)  # fmt: skip
-        else:
-            rows = np.empty((goals.size, self.num_states), dtype=np.float32)
-            self._heap_rows(goals, rows)
-            out[at] = rows
+        held = self._table if self._all_goals else self._buffer
+        if self._levels is not None and _bfs_rows(self._pred, self.rotations, goals, held, at):
+            self._hold_costs()  # a search too long for uint16 counts: float32 from now on
+            held = self._table if self._all_goals else self._buffer
+        if self._levels is None:  # costs that differ: Dijkstra
+            if self._bucket_mask >= 0:
+                _bucket_rows(self._pred, self._pred_cost, self._turn_cost, self._width,
+                             self._bucket_mask, goals, held, at)  # fmt: skip
+            else:
+                rows = np.empty((goals.size, self.num_states), dtype=np.float32)
+                self._heap_rows(goals, rows)
+                held[at] = rows
         self._row_version[goals] = self.costs_version
         self.build_seconds += time.perf_counter() - start
         self.computed_goals += int(goals.size)
@@ -593,13 +661,16 @@ def _predecessors(
 
 
 def compile_search() -> None:
-    """Compile the bucket search (or load it from numba's cache) now, so that the first
+    """Compile the searches (or load them from numba's cache) now, so that the first
     table computed inside a timed run, such as online guidance's first update, is not
     billed for it."""
     one = np.zeros((1, 1), dtype=np.float32)
     pred, cost = np.full((1, 1), -1, dtype=np.int32), np.ones((1, 1))
     zero = np.zeros(1, dtype=np.int64)
     _bucket_rows(pred, cost, np.zeros(0), 1.0, 3, zero, one, zero)
+    four = np.full((4, 1), -1, dtype=np.int32)  # the four states of one vertex
+    for rotations in (False, True):
+        _bfs_rows(four, rotations, zero, np.zeros((1, 4), dtype=np.uint16), zero)
 
 
 @njit(cache=True)
@@ -675,7 +746,53 @@ def _bucket_rows(pred, cost, turn, width, mask, goals, out, at):  # pragma: no c
             out[at[i], s] = dist[s]
 
 
-def _try_load(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
+@njit(cache=True)
+def _bfs_rows(pred, rotations, goals, out, at):  # pragma: no cover
+    """Breadth-first search where every edge costs the same: ``out[at[i]]`` (uint16) =
+    the number of edges from every state to the states of goal vertex ``goals[i]`` (its
+    four ``(v, o)`` with ``rotations``, else the vertex), :data:`UNREACHED` where there is
+    no path, over the edges of the reversed graph (see :func:`_predecessors`). Returns
+    True, leaving the rows unfinished, if a count would reach :data:`UNREACHED`."""
+    num, fan = pred.shape
+    per_goal = 4 if rotations else 1
+    queue = np.empty(num, dtype=np.int32)  # each state enters once, when first reached
+    for i in range(goals.size):
+        row = out[at[i]]
+        row[:] = UNREACHED
+        head = tail = 0
+        for source in range(per_goal * goals[i], per_goal * (goals[i] + 1)):
+            row[source] = 0
+            queue[tail] = source
+            tail += 1
+        while head < tail:
+            u = queue[head]
+            head += 1
+            level = row[u] + 1
+            if level >= UNREACHED:
+                return True
+            for k in range(fan):
+                t = pred[u, k]
+                if t >= 0 and row[t] == UNREACHED:
+                    row[t] = level
+                    queue[tail] = t
+                    tail += 1
+            if rotations:  # from (v, o -+ 1) into u = (v, o)
+                for t in ((u & ~3) | ((u + 1) & 3), (u & ~3) | ((u + 3) & 3)):
+                    if row[t] == UNREACHED:
+                        row[t] = level
+                        queue[tail] = t
+                        tail += 1
+    return False
+
+
+def _levels(cost: float) -> np.ndarray:
+    """float32 ``[65536]``: the cost of each uint16 edge count (inf for UNREACHED)."""
+    levels = (np.arange(UNREACHED + 1, dtype=np.float64) * cost).astype(np.float32)
+    levels[UNREACHED] = np.inf
+    return levels
+
+
+def _try_load(path: Path, shape: tuple[int, int], dtype: np.dtype) -> np.ndarray | None:
     """A cached table, or None if absent or unusable (then it is recomputed and replaced)."""
     if not path.is_file():
         return None
@@ -683,7 +800,7 @@ def _try_load(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
         table = np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError):
         return None
-    if not isinstance(table, np.ndarray) or table.shape != shape or table.dtype != np.float32:
+    if not isinstance(table, np.ndarray) or table.shape != shape or table.dtype != dtype:
         return None
     return np.ascontiguousarray(table)
 

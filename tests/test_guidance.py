@@ -179,7 +179,9 @@ def test_corridor_state_heuristic() -> None:
     np.testing.assert_array_equal(row[12:16], 0)
     assert not row.flags.writeable
 
-    table, row_of_agent = h.rows(np.array([3, 0, 3]))
+    h_rows = h.rows(np.array([3, 0, 3]))
+
+    table, row_of_agent = h_rows.costs(), h_rows.row
     assert table.dtype == np.float32 and table.flags.c_contiguous and table.shape == (4, 16)
     assert row_of_agent.dtype == np.int64
     np.testing.assert_array_equal(row_of_agent, [3, 0, 3])
@@ -208,13 +210,16 @@ def test_on_demand_equals_all_goals(rotations: bool) -> None:
     for size in [2, 3, 5, 1, 3, 8, 2, 2]:
         goals = rng.integers(0, m.num_vertices, size=size)
         most = max(most, np.unique(goals).size)
-        table, row_of_agent = small.rows(goals)
+        h_rows = small.rows(goals)
+        table, row_of_agent = h_rows.costs(), h_rows.row
         assert table.dtype == np.float32 and table.flags.c_contiguous
         assert row_of_agent.dtype == np.int64
-        full_table, full_rows = full.rows(goals)
+        h_rows = full.rows(goals)
+        full_table, full_rows = h_rows.costs(), h_rows.row
         np.testing.assert_array_equal(full_rows, goals)
         np.testing.assert_array_equal(table[row_of_agent], full_table[goals])
-    assert small.capacity == most > 3  # grew past the budget only as far as a call needed
+    # Past the budget it grew to room for a whole call (8 goals), no further.
+    assert most <= small.capacity <= 8 and most > 3
     assert small.computed_goals > 0 and small.build_seconds > 0
     # A stale-proof copy from lookup survives later evictions.
     kept = small.lookup(0)
@@ -240,7 +245,9 @@ def test_cache_round_trip(tmp_path) -> None:
     assert m.digest() in files[0].name and guidance.cost_digest(w) in files[0].name
     second = HeuristicTable(m, w, rotations=True, cache_dir=tmp_path)
     assert second.from_cache and second.build_seconds == 0
-    np.testing.assert_array_equal(second.rows(np.arange(3))[0], first.rows(np.arange(3))[0])
+    np.testing.assert_array_equal(
+        second.rows(np.arange(3)).costs(), first.rows(np.arange(3)).costs()
+    )
     # Another cost array, model or unit flag is another file.
     HeuristicTable(m, w, rotations=False, cache_dir=tmp_path)
     HeuristicTable(m, w, rotations=True, cache_dir=tmp_path, unit_cost=True)
@@ -261,8 +268,8 @@ def test_unit_cost_ignores_w(rotations: bool) -> None:
     unit = HeuristicTable(m, random_costs(m), rotations=rotations, unit_cost=True)
     no_w = HeuristicTable(m, None, rotations=rotations, unit_cost=True)
     goals = np.arange(m.num_vertices)
-    np.testing.assert_array_equal(unit.rows(goals)[0], ones.rows(goals)[0])
-    np.testing.assert_array_equal(no_w.rows(goals)[0], ones.rows(goals)[0])
+    np.testing.assert_array_equal(unit.rows(goals).costs(), ones.rows(goals).costs())
+    np.testing.assert_array_equal(no_w.rows(goals).costs(), ones.rows(goals).costs())
     with pytest.raises(GuidanceError):
         HeuristicTable(m, None, rotations=rotations)
 
@@ -305,14 +312,22 @@ def scipy_rows(m: Map, w: np.ndarray | None, rotations: bool, unit_cost: bool = 
 
 
 @pytest.mark.parametrize("rotations", [True, False])
-@pytest.mark.parametrize("costs", ["random", "expert", "unit"])
-def test_bucket_search_gives_scipys_rows_exactly(rotations: bool, costs: str) -> None:
+@pytest.mark.parametrize("costs", ["random", "expert", "unit", "uniform"])
+def test_search_gives_scipys_rows_exactly(rotations: bool, costs: str) -> None:
     m = Map.from_text(RANDOM)
-    w = guidance.expert(m) if costs == "expert" else random_costs(m, seed=3)
+    w = {"expert": guidance.expert(m), "uniform": guidance.uniform(m)}.get(costs)
+    w = random_costs(m, seed=3) if w is None else w
     unit = costs == "unit"
     h = HeuristicTable(m, w, rotations=rotations, unit_cost=unit)
+    # One cost on every edge: breadth-first edge counts, held as uint16.
+    assert h.dtype == (np.uint16 if costs in ("unit", "uniform") else np.float32)
     goals = np.arange(m.num_vertices)
-    np.testing.assert_array_equal(h.rows(goals)[0], scipy_rows(m, w, rotations, unit))
+    np.testing.assert_array_equal(h.rows(goals).costs(), scipy_rows(m, w, rotations, unit))
+    states = np.array([[0, 5], [3, 1]])
+    rows = h.rows(np.array([2, 7]))
+    want = scipy_rows(m, w, rotations, unit)[[[2], [7]], states]
+    np.testing.assert_array_equal(rows.at(states), want)
+    assert rows.at(states).dtype == np.float32
 
 
 @pytest.mark.parametrize("rotations", [True, False])
@@ -323,7 +338,7 @@ def test_bucket_search_with_congestion_costs(rotations: bool) -> None:
     w = guidance.uniform(m)
     w[:, :4] += 10 * rng.random((m.num_vertices, 4)) * (rng.random((m.num_vertices, 4)) < 0.3)
     h = HeuristicTable(m, w, rotations=rotations)
-    np.testing.assert_array_equal(h.rows(np.arange(m.num_vertices))[0],
+    np.testing.assert_array_equal(h.rows(np.arange(m.num_vertices)).costs(),
                                   scipy_rows(m, w, rotations))  # fmt: skip
 
 
@@ -335,15 +350,68 @@ def test_very_uneven_costs_take_scipys_heap(rotations: bool, monkeypatch) -> Non
     w[v, E] = 1e-3  # largest / least cost beyond the bucket ring's size
     monkeypatch.setattr(guidance, "_bucket_rows", None)  # would fail if called
     h = HeuristicTable(m, w, rotations=rotations)
-    np.testing.assert_array_equal(h.rows(np.arange(m.num_vertices))[0],
+    np.testing.assert_array_equal(h.rows(np.arange(m.num_vertices)).costs(),
                                   scipy_rows(m, w, rotations))  # fmt: skip
+
+
+def test_uniform_rows_on_demand() -> None:
+    m = corridor()
+    w = guidance.uniform(m)
+    full = HeuristicTable(m, w, rotations=True)
+    small = HeuristicTable(m, w, rotations=True, budget_bytes=1)
+    assert not small.all_goals and small.dtype == np.uint16
+    rows = small.rows(np.array([0, 3, 0]))
+    want = full.rows(np.array([0, 3, 0])).costs()[[0, 3, 0]]
+    np.testing.assert_array_equal(rows.costs()[rows.row], want)
+    assert rows.at(np.array([4 * 1 + W, 4 * 0 + E, 0])).tolist() == [5.5, 16.5, 0.0]
+    assert small.lookup(3).dtype == np.float32 and small.lookup(3)[4 * 0 + E] == 16.5
+    # Maps keep one connected part, so no state is unreachable; the code still reads inf.
+    assert guidance._levels(5.5)[guidance.UNREACHED] == np.inf
+
+
+def test_uniform_table_turns_to_float32_for_costs_that_differ() -> None:
+    m = Map.from_text(RANDOM)
+    w0, w1 = guidance.uniform(m), random_costs(m, seed=6)
+    for h in (HeuristicTable(m, w0, rotations=True), HeuristicTable(m, w0, True, budget_bytes=1)):
+        goals = np.array([2, 5])
+        before = h.rows(goals).costs()[h.rows(goals).row].copy()
+        h.set_costs(w0 * 1.0)  # the same single cost: still edge counts
+        assert h.dtype == np.uint16
+        h.set_costs(w1)
+        assert h.dtype == np.float32
+        rows = h.rows(goals)
+        np.testing.assert_array_equal(rows.costs()[rows.row], before)  # stale, as held
+        h.refresh(goals)
+        fresh = HeuristicTable(m, w1, rotations=True)
+        np.testing.assert_array_equal(h.rows(goals).costs()[h.rows(goals).row],
+                                      fresh.rows(goals).costs()[goals])  # fmt: skip
+
+
+def test_counts_too_long_for_uint16_fall_back_to_float32() -> None:
+    # A one-cell-wide serpentine of 128 rows of 512 cells: its two ends are 65,662 moves
+    # apart (128 x 511 along the rows, 2 through each of 127 gaps), beyond uint16 counts.
+    lines = []
+    for r in range(255):
+        if r % 2 == 0:
+            lines.append("." * 512)
+        else:
+            gap = 511 if r % 4 == 1 else 0
+            lines.append("".join("." if c == gap else "@" for c in range(512)))
+    m = Map.from_text("\n".join(lines))
+    start, middle, end = (int(m.index[r, c]) for r, c in ((0, 0), (128, 256), (254, 0)))
+    h = HeuristicTable(m, None, rotations=False, unit_cost=True, budget_bytes=1)
+    near = h.lookup(middle)  # every count from the middle fits
+    assert h.dtype == np.uint16
+    far = h.lookup(start)
+    assert h.dtype == np.float32 and far[end] == 128 * 511 + 127 * 2
+    np.testing.assert_array_equal(h.lookup(middle), near)  # rows held are converted
 
 
 def test_new_costs_go_stale_until_refreshed() -> None:
     m = Map.from_text(RANDOM)
     w0, w1 = random_costs(m, seed=5), random_costs(m, seed=6)
     h = HeuristicTable(m, w0, rotations=True)
-    before = h.rows(np.arange(m.num_vertices))[0].copy()
+    before = h.rows(np.arange(m.num_vertices)).costs().copy()
     h.set_costs(w1)
     assert h.costs_version == 1
     fresh = HeuristicTable(m, w1, rotations=True)
@@ -366,9 +434,10 @@ def test_lazy_table_computes_rows_when_first_asked(tmp_path) -> None:
     full0, full1 = HeuristicTable(m, w0, rotations=True), HeuristicTable(m, w1, rotations=True)
     h = HeuristicTable(m, w0, rotations=True, lazy=True)
     assert h.all_goals and h.computed_goals == 0
-    table, row = h.rows(np.array([3, 5, 3]))
+    h_rows = h.rows(np.array([3, 5, 3]))
+    table, row = h_rows.costs(), h_rows.row
     assert h.computed_goals == 2
-    np.testing.assert_array_equal(table[row], full0.rows(np.array([3, 5, 3]))[0][[3, 5, 3]])
+    np.testing.assert_array_equal(table[row], full0.rows(np.array([3, 5, 3])).costs()[[3, 5, 3]])
     np.testing.assert_array_equal(h.lookup(6), full0.lookup(6))
     h.set_costs(w1)
     assert h.refresh(np.array([3, 9])) == 2  # 3 is stale, 9 not computed yet
@@ -389,11 +458,13 @@ def test_on_demand_new_costs() -> None:
     assert not h.all_goals
     h.rows(np.array([1, 4]))
     h.set_costs(w1)
-    table, row = h.rows(np.array([1, 5]))  # 1 is held (stale), 5 is computed for w1
+    h_rows = h.rows(np.array([1, 5]))  # 1 is held (stale), 5 is computed for w1
+    table, row = h_rows.costs(), h_rows.row
     np.testing.assert_array_equal(table[row[0]], full0.lookup(1))
     np.testing.assert_array_equal(table[row[1]], full1.lookup(5))
     assert h.refresh(np.array([1, 4, 5, 9])) == 2  # 1 and 4 held and stale; 9 not held
-    table, row = h.rows(np.array([1, 4, 9]))
+    h_rows = h.rows(np.array([1, 4, 9]))
+    table, row = h_rows.costs(), h_rows.row
     for i, g in enumerate([1, 4, 9]):
         np.testing.assert_array_equal(table[row[i]], full1.lookup(g))
 
@@ -405,9 +476,11 @@ def test_a_long_computation_draws_a_progress_bar_and_gives_the_same_rows(capsys)
     shown = HeuristicTable(m, w, rotations=True, budget_bytes=10**6)
     shown.show_progress = True
     goals = np.arange(600)  # above PROGRESS_ROWS: computed in chunks under a bar
-    table, row = shown.rows(goals)
+    h_rows = shown.rows(goals)
+    table, row = h_rows.costs(), h_rows.row
     rows = table[row].copy()
     assert "heuristic rows" in capsys.readouterr().err
-    table, row = quiet.rows(goals)
+    h_rows = quiet.rows(goals)
+    table, row = h_rows.costs(), h_rows.row
     assert np.array_equal(rows, table[row])
     assert "heuristic rows" not in capsys.readouterr().err

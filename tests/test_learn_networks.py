@@ -153,9 +153,9 @@ def test_construction_is_deterministic_under_manual_seed():
 def test_agent_net_on_real_observations():
     world = World(Map.from_text(SMALL), "r2", 6, seed=2)
     w = guidance.uniform(world.map)
-    table, row = HeuristicTable(world.map, w, rotations=True).rows(world.goal)
+    h = HeuristicTable(world.map, w, rotations=True).rows(world.goal)
     inputs = ObservationBuilder(world.map).agent_inputs(
-        world, table, row, np.zeros(6, bool), np.arange(6.0), w=w
+        world, h, np.zeros(6, bool), np.arange(6.0), w=w
     )
     logits = AgentNet()(*as_tensors(inputs))
     assert logits.shape == (6, 5)

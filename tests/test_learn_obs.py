@@ -8,7 +8,7 @@ from conftest import hand_world
 
 from sjrl import guidance
 from sjrl.grid import Map
-from sjrl.guidance import HeuristicTable
+from sjrl.guidance import CostRows, HeuristicTable
 from sjrl.learn.obs import (
     BLOCKED_CANDIDATE,
     BLOCKED_HEURISTIC,
@@ -39,7 +39,7 @@ OPEN = """
 """
 
 
-def unit_table(world: World) -> tuple[np.ndarray, np.ndarray]:
+def unit_table(world: World) -> CostRows:
     table = HeuristicTable(world.map, None, rotations=world.model.rotates, unit_cost=True)
     return table.rows(world.goal)
 
@@ -55,10 +55,8 @@ def test_layout_names_version_and_shape():
 
 def test_obstacles_at_known_offsets_and_outside_padding():
     world = hand_world(SMALL, "r2", [(0, 0)], [(0, 2)])
-    table, row = unit_table(world)
-    obs = ObservationBuilder(world.map, view=5).build(
-        world, table, row, np.zeros(1, bool), np.zeros(1)
-    )
+    h = unit_table(world)
+    obs = ObservationBuilder(world.map, view=5).build(world, h, np.zeros(1, bool), np.zeros(1))
     assert obs.shape == (1, 7, 5, 5) and obs.dtype == np.float32
     # View cell (a, b) is map cell (a - 2, b - 2): rows -2, -1 and columns -2, -1 are outside.
     expected = np.array(
@@ -78,8 +76,8 @@ def test_obstacles_at_known_offsets_and_outside_padding():
 
 def test_default_view_covers_whole_small_map():
     world = hand_world(SMALL, "r2", [(0, 0), (2, 4)], [(0, 2), (0, 0)])
-    table, row = unit_table(world)
-    obs = ObservationBuilder(world.map).build(world, table, row, np.zeros(2, bool), np.zeros(2))
+    h = unit_table(world)
+    obs = ObservationBuilder(world.map).build(world, h, np.zeros(2, bool), np.zeros(2))
     assert obs.shape == (2, 7, 11, 11)
     # Every free cell of the 3x5 map lies in an 11x11 view centred anywhere on it.
     assert (obs[:, 0] == 0).sum(axis=(1, 2)).tolist() == [14, 14]
@@ -90,10 +88,10 @@ def test_default_view_covers_whole_small_map():
 def test_priority_and_busy_channels():
     starts = [(0, 0), (0, 2), (2, 0)]
     world = hand_world(SMALL, "r2", starts, [(2, 4), (2, 4), (2, 4)])
-    table, row = unit_table(world)
+    h = unit_table(world)
     priority = np.array([0.5, 0.9, 0.1])
     busy = np.array([True, False, True])
-    obs = ObservationBuilder(world.map, view=5).build(world, table, row, busy, priority)
+    obs = ObservationBuilder(world.map, view=5).build(world, h, busy, priority)
 
     prio = np.zeros((3, 5, 5))
     prio[0, 2, 4], prio[0, 4, 2] = 1, -1  # A: B (higher) to the E, C (lower) to the S
@@ -114,10 +112,10 @@ def test_priority_and_busy_channels():
 def test_heuristic_channels_hand_values():
     # Agent at (0, 0) facing E, goal (0, 2): two forward moves with unit costs.
     world = hand_world(SMALL, "r2", [(0, 0)], [(0, 2)], oris=[0])
-    table, row = unit_table(world)
+    h = unit_table(world)
     builder = ObservationBuilder(world.map, view=5, edge_cost=1.0)
     assert builder.scale == 5.0
-    obs = builder.build(world, table, row, np.zeros(1, bool), np.zeros(1))
+    obs = builder.build(world, h, np.zeros(1, bool), np.zeros(1))
     h = obs[0, 3:]  # [4, 5, 5], channel o = orientation o
     assert h[0, 2, 2] == 0.0  # own state
     np.testing.assert_allclose(h[:, 2, 4], -2 / 5)  # the goal, every orientation
@@ -128,9 +126,10 @@ def test_heuristic_channels_hand_values():
 def test_heuristic_channels_match_table():
     world = World(Map.from_text(OPEN), "r2", 6, seed=3)
     w = guidance.uniform(world.map)
-    table, row = HeuristicTable(world.map, w, rotations=True).rows(world.goal)
+    h = HeuristicTable(world.map, w, rotations=True).rows(world.goal)
+    table, row = h.costs(), h.row
     builder = ObservationBuilder(world.map, view=7)
-    obs = builder.build(world, table, row, np.zeros(6, bool), np.zeros(6))
+    obs = builder.build(world, h, np.zeros(6, bool), np.zeros(6))
     m = world.map
     for i in range(6):
         r0, c0 = m.cells[world.pos[i]]
@@ -148,10 +147,10 @@ def test_heuristic_channels_match_table():
 
 def test_vertex_model_table_fills_all_orientations():
     world = hand_world(SMALL, "robust", [(0, 0)], [(0, 2)])
-    table, row = unit_table(world)
-    assert table.shape[1] == world.map.num_vertices
+    h = unit_table(world)
+    assert h.table.shape[1] == world.map.num_vertices
     obs = ObservationBuilder(world.map, view=5, edge_cost=1.0).build(
-        world, table, row, np.zeros(1, bool), np.zeros(1)
+        world, h, np.zeros(1, bool), np.zeros(1)
     )
     for o in range(1, 4):
         np.testing.assert_array_equal(obs[0, 3 + o], obs[0, 3])
@@ -161,25 +160,24 @@ def test_vertex_model_table_fills_all_orientations():
 
 def test_heuristic_values_are_clipped_and_bad_tables_refused():
     world = hand_world(SMALL, "r2", [(0, 0)], [(2, 4)])
-    table, row = unit_table(world)
+    h = unit_table(world)
     builder = ObservationBuilder(world.map, view=5, edge_cost=0.01)
-    obs = builder.build(world, table, row, np.zeros(1, bool), np.zeros(1))
+    obs = builder.build(world, h, np.zeros(1, bool), np.zeros(1))
     assert np.abs(obs[0, 3:]).max() == HEURISTIC_CLIP
     with pytest.raises(ValueError, match="heuristic table"):
-        builder.build(world, table[:, :-1], row, np.zeros(1, bool), np.zeros(1))
+        cut = CostRows(h.table[:, :-1], h.row, h.levels)
+        builder.build(world, cut, np.zeros(1, bool), np.zeros(1))
     with pytest.raises(ValueError, match="shape"):
-        builder.build(world, table, row, np.zeros(2, bool), np.zeros(1))
+        builder.build(world, h, np.zeros(2, bool), np.zeros(1))
 
 
 def test_candidate_mask_and_features_hand_case():
     # (0, 1): S is the blocked (1, 1), N is outside the map.
     world = hand_world(SMALL, "r2", [(0, 1)], [(0, 3)], oris=[0])
-    table, row = unit_table(world)
+    h = unit_table(world)
     mask = candidate_mask(world)
     assert mask.tolist() == [[True, False, True, False, True]]
-    feat = ObservationBuilder(world.map, view=5, edge_cost=1.0).candidate_features(
-        world, table, row
-    )
+    feat = ObservationBuilder(world.map, view=5, edge_cost=1.0).candidate_features(world, h)
     assert feat.shape == (1, 5) and feat.dtype == np.float32
     # own h = 2; E: 1 + h((0,2),E) = 2; W: 2 turns + 1 + h((0,0),W) = 2 + 1 + 5; stay: 1 + 2.
     np.testing.assert_allclose(
@@ -205,12 +203,10 @@ def test_action_mask_forward_needs_free_cell_ahead():
 def test_candidate_features_order_like_candidate_order(model):
     world = World(Map.from_text(SMALL + SMALL.strip()), model, 8, seed=5)
     w = guidance.expert(world.map)
-    table, row = HeuristicTable(world.map, w, rotations=world.model.rotates).rows(world.goal)
-    feat = ObservationBuilder(world.map).candidate_features(world, table, row, w)
+    h = HeuristicTable(world.map, w, rotations=world.model.rotates).rows(world.goal)
+    feat = ObservationBuilder(world.map).candidate_features(world, h, w)
     zero = np.zeros((8, 5))
-    order = candidate_order(
-        world.pos, world.ori, world.map.nbr, w, table, row, world.model.rotates, zero
-    )
+    order = candidate_order(world.pos, world.ori, world.map.nbr, w, h, world.model.rotates, zero)
     nb = world.map.nbr[world.pos]
     cand = np.concatenate([np.where(nb >= 0, nb, -1), world.pos[:, None]], axis=1)
     mine = np.take_along_axis(cand, np.argsort(feat, axis=1, kind="stable"), axis=1)
@@ -239,11 +235,9 @@ def test_neighbours_radius_five_and_zero():
 
 def test_agent_inputs_bundle():
     world = World(Map.from_text(OPEN), "r2", 5, seed=1)
-    table, row = HeuristicTable(world.map, guidance.uniform(world.map), rotations=True).rows(
-        world.goal
-    )
+    h = HeuristicTable(world.map, guidance.uniform(world.map), rotations=True).rows(world.goal)
     builder = ObservationBuilder(world.map)
-    inputs = builder.agent_inputs(world, table, row, np.zeros(5, bool), np.arange(5.0))
+    inputs = builder.agent_inputs(world, h, np.zeros(5, bool), np.arange(5.0))
     assert inputs.obs.shape == (5, 7, 11, 11)
     assert inputs.cand.shape == inputs.mask.shape == (5, 5)
     assert inputs.nbr_index.shape == inputs.nbr_valid.shape

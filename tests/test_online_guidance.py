@@ -58,10 +58,12 @@ def test_the_graph_adapts_at_each_period_to_the_waits_seen():
     assert ep.planner.heuristic is not table
     goals = ep.world.goal
     fresh = HeuristicTable(ep.world.map, expected, True)
-    mine, row = ep.planner.heuristic.rows(goals)
-    np.testing.assert_array_equal(mine[row], fresh.rows(goals)[0][goals])
+    mine = ep.planner.heuristic.rows(goals)
+    np.testing.assert_array_equal(mine.costs()[mine.row], fresh.rows(goals).costs()[goals])
     given = HeuristicTable(ep.world.map, base, True)
-    np.testing.assert_array_equal(table.rows(goals)[0][goals], given.rows(goals)[0][goals])
+    np.testing.assert_array_equal(
+        table.rows(goals).costs()[goals], given.rows(goals).costs()[goals]
+    )
 
 
 def test_online_guidance_is_reproducible_and_changes_the_plan():

@@ -28,10 +28,10 @@ class Greedy:
 
     def plan(self, world, proposals):
         pos, ori, nbr = world.pos, world.ori, world.map.nbr
-        table, row = self.heuristic.rows(world.goal)
+        h = self.heuristic.rows(world.goal)  # h.at(states): each agent's cost-to-go
         ahead = nbr[pos]  # [N, 4]: the neighbour towards E, S, W, N; -1 where blocked
         states = 4 * np.maximum(ahead, 0) + np.arange(4)  # facing d on the neighbour
-        cost = np.where(ahead >= 0, table[row[:, None], states], np.inf)
+        cost = np.where(ahead >= 0, h.at(states), np.inf)
         best = np.argmin(cost, axis=1)  # the direction to go
 
         actions = np.full(world.num_agents, W)

@@ -39,7 +39,7 @@ from typing import NamedTuple
 import numpy as np
 
 from sjrl.grid import Map
-from sjrl.guidance import UNIFORM_COST
+from sjrl.guidance import UNIFORM_COST, CostRows
 from sjrl.world import World
 
 OBS_VERSION = "sjrl-obs/1"
@@ -125,14 +125,13 @@ class ObservationBuilder:
     def build(
         self,
         world: World,
-        table: np.ndarray,
-        row: np.ndarray,
+        h: CostRows,
         busy: np.ndarray,
         priority: np.ndarray,
     ) -> np.ndarray:
         """Observations ``float32 [N, 7, view, view]`` of all agents.
 
-        ``table``/``row`` as from ``HeuristicTable.rows(world.goal)`` (``[R, 4V]`` with
+        ``h`` as from ``HeuristicTable.rows(world.goal)`` (a table ``[R, 4V]`` with
         rotations, ``[R, V]`` without); ``busy`` bool [N] (an agent is FREE when its
         subgoal equals its vertex); ``priority`` float [N], larger = higher.
         """
@@ -144,7 +143,7 @@ class ObservationBuilder:
             raise ValueError(
                 f"busy and priority must have shape ({n},), got {busy.shape} and {priority.shape}"
             )
-        rotations = _rotations(table, V)
+        rotations = _rotations(h.table, V)
         win = self.window(pos)
         inside = win >= 0
         obs = np.zeros((n, NUM_CHANNELS, self.view, self.view), dtype=np.float32)
@@ -160,17 +159,15 @@ class ObservationBuilder:
         obs[:, 1] = np.where(present & ~is_self, np.where(higher, 1.0, -1.0), 0.0)
         obs[:, 2] = np.where(present, np.where(busy[safe], 1.0, -1.0), 0.0)
 
-        # One flat gather from the table, straight into [N, orientation, view, view].
+        # One gather from the table, straight into [N, orientation, view, view].
         cells = np.where(inside, win, 0)[:, None]
-        base = np.asarray(row, dtype=np.int64) * table.shape[1]
-        flat = table.reshape(-1)
         if rotations:
-            at = base[:, None, None, None] + 4 * cells + np.arange(4)[None, :, None, None]
-            own = flat[base + 4 * pos + ori]
+            states = 4 * cells + np.arange(4)[None, :, None, None]
+            own = h.at(4 * pos + ori)
         else:
-            at = base[:, None, None, None] + cells
-            own = flat[base + pos]
-        rel = (flat[at] - own[:, None, None, None]) * np.float32(1.0 / self.scale)
+            states = cells
+            own = h.at(pos)
+        rel = (h.at(states) - own[:, None, None, None]) * np.float32(1.0 / self.scale)
         np.clip(rel, -HEURISTIC_CLIP, HEURISTIC_CLIP, out=rel)
         obs[:, 3:] = np.where(inside[:, None], rel, np.float32(BLOCKED_HEURISTIC))
         return obs
@@ -179,8 +176,7 @@ class ObservationBuilder:
     def candidate_features(
         self,
         world: World,
-        table: np.ndarray,
-        row: np.ndarray,
+        h: CostRows,
         w: np.ndarray | None = None,
     ) -> np.ndarray:
         """Normalised cost-to-go through each candidate, ``float32 [N, 5]`` (E, S, W, N, stay).
@@ -191,11 +187,10 @@ class ObservationBuilder:
         ``BLOCKED_CANDIDATE``.
         """
         pos, ori = world.pos, world.ori
-        rotations = _rotations(table, self.map.num_vertices)
+        rotations = _rotations(h.table, self.map.num_vertices)
         nb = self.map.nbr[pos].astype(np.int64)
         valid = nb >= 0
         safe = np.where(valid, nb, 0)
-        rows = np.asarray(row, dtype=np.int64)
         if w is None:
             edge = np.full((pos.size, 4), self.edge_cost)
             wait = np.full(pos.size, self.edge_cost)
@@ -206,12 +201,12 @@ class ObservationBuilder:
         dirs = np.arange(4)
         key = np.empty((pos.size, NUM_CANDIDATES), dtype=np.float64)
         if rotations:
-            own = table[rows, 4 * pos + ori].astype(np.float64)
+            own = h.at(4 * pos + ori).astype(np.float64)
             turns = _TURNS[(dirs[None, :] - ori[:, None]) % 4]
-            key[:, :4] = turns * wait[:, None] + edge + table[rows[:, None], 4 * safe + dirs]
+            key[:, :4] = turns * wait[:, None] + edge + h.at(4 * safe + dirs)
         else:
-            own = table[rows, pos].astype(np.float64)
-            key[:, :4] = edge + table[rows[:, None], safe]
+            own = h.at(pos).astype(np.float64)
+            key[:, :4] = edge + h.at(safe)
         key[:, STAY] = wait + own
         feat = np.clip((key - own[:, None]) / self.scale, -HEURISTIC_CLIP, HEURISTIC_CLIP)
         feat[:, :4][~valid] = BLOCKED_CANDIDATE
@@ -220,8 +215,7 @@ class ObservationBuilder:
     def agent_inputs(
         self,
         world: World,
-        table: np.ndarray,
-        row: np.ndarray,
+        h: CostRows,
         busy: np.ndarray,
         priority: np.ndarray,
         w: np.ndarray | None = None,
@@ -230,8 +224,8 @@ class ObservationBuilder:
         """All inputs of ``AgentNet`` at once; neighbours within ``radius`` (default: the view)."""
         index, valid = neighbours(world, self.radius if radius is None else radius)
         return AgentInputs(
-            obs=self.build(world, table, row, busy, priority),
-            cand=self.candidate_features(world, table, row, w),
+            obs=self.build(world, h, busy, priority),
+            cand=self.candidate_features(world, h, w),
             nbr_index=index,
             nbr_valid=valid,
             mask=candidate_mask(world),

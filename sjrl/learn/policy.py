@@ -47,11 +47,9 @@ class AgentPolicy:
 
     def inputs(self, world: World, planner: Planner) -> AgentInputs:
         """The network inputs of every agent for the planner's current state."""
-        table, row = planner.heuristic.rows(world.goal)
+        h = planner.heuristic.rows(world.goal)
         busy = ~planner.free(world)
-        return self.builder.agent_inputs(
-            world, table, row, busy, planner.priority, planner.guidance
-        )
+        return self.builder.agent_inputs(world, h, busy, planner.priority, planner.guidance)
 
     def prior(self, world: World, planner: Planner, inputs: AgentInputs) -> np.ndarray:
         """``float32 [N, choices]``: the heuristic prior added to the network's logits

@@ -31,7 +31,7 @@ import torch
 
 from sjrl.episode import Episode
 from sjrl.grid import Map, load_map
-from sjrl.guidance import HeuristicTable, resolve
+from sjrl.guidance import CostRows, HeuristicTable, resolve
 from sjrl.kinematics import get_model
 from sjrl.learn import checkpoint as ckpt
 from sjrl.learn.cmaes import evaluate_guidance, optimise_guidance
@@ -99,7 +99,7 @@ def rollout(
     nbr_index, nbr_valid = [], []
     # The unit-cost distance rows of the goals held at t, and each agent's distance to its
     # goal before timestep t's move: the progress part of the reward.
-    goal_rows: tuple[np.ndarray, np.ndarray] | None = None
+    goal_rows: CostRows | None = None
     before = np.zeros(agents)
 
     def states() -> np.ndarray:
@@ -123,13 +123,11 @@ def rollout(
         actions[t] = choice.numpy()
         decision[t] = planner.free(world)  # e.g. Causal PIBT's FREE agents
         goal_rows = distance.rows(world.goal.copy())  # the step hands out new goals
-        table, row = goal_rows
-        before = table[row, states()]
+        before = goal_rows.at(states())
         return policy.proposals(world, actions[t])
 
     def reward(_: Episode, __: np.ndarray) -> None:
-        table, row = goal_rows
-        own = -1.0 + (before - table[row, states()])
+        own = -1.0 + (before - goal_rows.at(states()))
         rewards[world.t - 1] = shared_rewards(own, *neighbours(world, 2)) if share else own
 
     episode.run(steps, propose, reward)

@@ -90,7 +90,7 @@ class Planner:
 
     def _candidates(self, world: World, proposals: np.ndarray | None) -> np.ndarray:
         """Candidate vertices per agent, best first (see ``candidate_order``)."""
-        table, row = self.heuristic.rows(world.goal)
+        h = self.heuristic.rows(world.goal)
         noise = self.rng.random((world.num_agents, 5)) * 1e-3
         if self.restart_after:
             noise += self._restart_noise(world)
@@ -99,8 +99,7 @@ class Planner:
             world.ori,
             world.map.nbr,
             self.guidance,
-            table,
-            row,
+            h,
             self.rotates,
             noise,
             proposals,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from sjrl.guidance import CostRows
 from sjrl.kinematics import CCR, CR, FW, WAIT, W
 
 NO_AGENT = -1
@@ -30,8 +31,7 @@ def candidate_order(
     ori: np.ndarray,
     nbr: np.ndarray,
     w: np.ndarray,
-    table: np.ndarray,
-    row: np.ndarray,
+    h: CostRows,
     rotates: bool,
     noise: np.ndarray,
     proposals: np.ndarray | None = None,
@@ -40,21 +40,21 @@ def candidate_order(
 
     The key of neighbour u in direction d is the cost of the rotations to face d, of the
     edge, and the heuristic from the state reached; staying costs one wait plus the
-    heuristic of the current state. ``noise`` [N, 5] in [0, 1e-3) breaks ties.
+    heuristic of the current state (``h``: the agents' goal rows, ``HeuristicTable.rows``).
+    ``noise`` [N, 5] in [0, 1e-3) breaks ties.
     """
     nb = nbr[pos]  # [N, 4]
     valid = nb >= 0
     safe = np.where(valid, nb, 0)
     keys = np.empty((pos.size, 5), dtype=np.float64)
-    rows = row[:, None]
     if rotates:
         dirs = np.arange(4)[None, :]
         turns = ROTATIONS[(dirs - ori[:, None]) % 4]
-        keys[:, :4] = turns * w[pos, 4:5] + w[pos, :4] + table[rows, 4 * safe + dirs]
-        keys[:, 4] = w[pos, 4] + table[row, 4 * pos + ori]
+        keys[:, :4] = turns * w[pos, 4:5] + w[pos, :4] + h.at(4 * safe + dirs)
+        keys[:, 4] = w[pos, 4] + h.at(4 * pos + ori)
     else:
-        keys[:, :4] = w[pos, :4] + table[rows, safe]
-        keys[:, 4] = w[pos, 4] + table[row, pos]
+        keys[:, :4] = w[pos, :4] + h.at(safe)
+        keys[:, 4] = w[pos, 4] + h.at(pos)
     keys[:, :4][~valid] = np.inf
     keys += noise
     cand = np.concatenate([np.where(valid, nb, -1), pos[:, None]], axis=1)

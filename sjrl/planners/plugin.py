@@ -18,13 +18,14 @@ The protocol (docs/bring_your_own.md); the class need not subclass anything::
             return actions  # int array [N]: each agent's action code under world.model
 
 The constructor takes the arguments of the built-in planners: the ``World`` at timestep
-0, the ``HeuristicTable`` of the run's guidance graph (``heuristic.rows(world.goal)``
-gives the cost-to-go rows, docs/architecture.md section 4), the guidance graph
-``w[V, 5]`` and the run's seed (draw noise from a generator of your own seeded with it,
-and a run is reproducible). ``plan`` is called once per timestep and sees the world as it
-stands (``pos``, ``ori``, ``goal``, ``t``, ``map.nbr``, ...); it must not change it.
-``proposals`` is None under ``sjrl run``. Action codes are those of sjrl.kinematics: FW,
-CR, CCR, W = 0..3 for the rotation models, E, S, W, N, wait = 0..4 for the vertex models.
+0, the ``HeuristicTable`` of the run's guidance graph (``heuristic.rows(world.goal)
+.at(states)`` gives each agent's cost-to-go from its state, docs/architecture.md section
+4), the guidance graph ``w[V, 5]`` and the run's seed (draw noise from a generator of your
+own seeded with it, and a run is reproducible). ``plan`` is called once per timestep and
+sees the world as it stands (``pos``, ``ori``, ``goal``, ``t``, ``map.nbr``, ...); it
+must not change it. ``proposals`` is None under ``sjrl run``. Action codes are those of
+sjrl.kinematics: FW, CR, CCR, W = 0..3 for the rotation models, E, S, W, N, wait = 0..4
+for the vertex models.
 
 The world checks every joint move against the model as it does for the built-in
 planners; sjrl.episode reports an illegal one as ``plug-in NAME made an illegal move at

@@ -70,13 +70,11 @@ def action_keys(world: World, heuristic, w: np.ndarray) -> np.ndarray:
     """``float [N, 4]`` over FW, CR, CCR, W (rotating models): each action's cost plus the
     heuristic of the state it leads to; FW into a wall is inf."""
     pos, ori = world.pos, world.ori
-    table, row = heuristic.rows(world.goal)
+    h = heuristic.rows(world.goal)
     ahead = world.map.nbr[pos, ori]
     keys = np.empty((world.num_agents, 4))
-    keys[:, FW] = np.where(
-        ahead >= 0, w[pos, ori] + table[row, 4 * np.maximum(ahead, 0) + ori], np.inf
-    )
-    keys[:, CR] = w[pos, 4] + table[row, 4 * pos + (ori + 1) % 4]
-    keys[:, CCR] = w[pos, 4] + table[row, 4 * pos + (ori + 3) % 4]
-    keys[:, W] = w[pos, 4] + table[row, 4 * pos + ori]
+    keys[:, FW] = np.where(ahead >= 0, w[pos, ori] + h.at(4 * np.maximum(ahead, 0) + ori), np.inf)
+    keys[:, CR] = w[pos, 4] + h.at(4 * pos + (ori + 1) % 4)
+    keys[:, CCR] = w[pos, 4] + h.at(4 * pos + (ori + 3) % 4)
+    keys[:, W] = w[pos, 4] + h.at(4 * pos + ori)
     return keys

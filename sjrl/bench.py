@@ -178,7 +178,7 @@ def timed_run(map_, model, planner_name, agents, steps, seed=0, guidance="unifor
     if table is None:
         table = HeuristicTable(map_, w, rotations=get_model(model).rotates)
     episode = Episode.start(map_, model, agents, seed, planner_name, table, w, online=online,
-                            restart_after=restart_after)  # fmt: skip
+                            restart_after=restart_after, keep_history=False)  # fmt: skip
     episode.run(steps)
     plan_s, step_s = np.array(episode.plan_s), np.array(episode.world_s)
     goals, moved, last_goal_t = world_record(episode.world)

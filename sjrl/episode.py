@@ -54,13 +54,14 @@ class Episode:
         online: OnlineGuidance | None = None,
         restart_after: int = 0,
         starts: tuple[np.ndarray, np.ndarray] | None = None,
+        keep_history: bool = True,
     ) -> Episode:
         """A fresh world of ``agents`` agents and the planner called ``planner`` (a
         built-in's name or a plug-in's), both seeded with ``seed`` (``policy``: a learned
         planner's agent policy; ``online``: online guidance; ``restart_after``: random
-        restarts of stuck agents; ``tasks`` and ``starts`` as for
+        restarts of stuck agents; ``tasks``, ``starts`` and ``keep_history`` as for
         :class:`~sjrl.world.World`)."""
-        world = World(map_, model, agents, seed, tasks, starts)
+        world = World(map_, model, agents, seed, tasks, starts, keep_history)
         made = make_planner(planner, world, heuristic, guidance, seed, policy, online,
                             restart_after)  # fmt: skip
         return cls(world, made)

@@ -38,6 +38,12 @@ def pairwise_distance_per_step(pos_history_rc: PositionsRC) -> np.ndarray:
     return pair_sum / (n * (n - 1) / 2)
 
 
+def pairwise_distance(cells_rc: np.ndarray) -> float:
+    """The mean Manhattan distance over all pairs of agents at one timestep (``[N, 2]``
+    cells), as :func:`pairwise_distance_per_step` gives it."""
+    return float(pairwise_distance_per_step(np.asarray(cells_rc)[None])[0])
+
+
 def mean_pairwise_distance(pos_history_rc: PositionsRC) -> float:
     """MPD: the mean over timesteps of the mean Manhattan distance between agent pairs.
 

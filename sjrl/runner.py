@@ -27,7 +27,7 @@ from sjrl.errors import CheckpointError, GuidanceError
 from sjrl.grid import Map, load_map
 from sjrl.guidance import HeuristicTable, cost_digest, resolve
 from sjrl.kinematics import get_model
-from sjrl.metrics import mean_pairwise_distance, seed_stats
+from sjrl.metrics import pairwise_distance, seed_stats
 from sjrl.pool import map_units
 from sjrl.registry import GUIDANCE_NAMED, VERDICTS
 from sjrl.results import ResultsFile
@@ -159,17 +159,19 @@ def _warm_up(
 
 
 def _episode(
-    scenario: Scenario, grid_map: Map, heuristic, guidance, policy, seed: int, problem=None
+    scenario: Scenario, grid_map: Map, heuristic, guidance, policy, seed: int, problem=None,
+    keep_history: bool = False,
 ) -> Episode:
     """The scenario's world and planner for one seed (``problem``: a LoRR problem's
-    starts and task assignment)."""
+    starts and task assignment; ``keep_history``: the world keeps every timestep's
+    states, for a trace)."""
     agents, planner = scenario.agents, scenario.planner
     tasks, starts = agents.tasks, None
     if problem is not None:
         tasks, starts = problem.goal_factory(agents.count), problem.start_states(agents.count)
     return Episode.start(grid_map, scenario.model, agents.count, seed, planner.name, heuristic,
                          guidance, policy, tasks, planner.online, planner.restart_after,
-                         starts)  # fmt: skip
+                         starts, keep_history)  # fmt: skip
 
 
 def run_seed(
@@ -200,15 +202,21 @@ def run_seed(
         heuristic_before, cached = 0.0, setup.heuristic_cached
     else:
         heuristic_before, cached = setup.heuristic.build_seconds, True
+    # Only a seed whose trace is kept holds its history: a long run's memory stays flat.
     episode = _episode(scenario, setup.map, setup.heuristic, setup.guidance, setup.policy, seed,
-                       setup.problem)  # fmt: skip
+                       setup.problem, keep_history=keep_trace)  # fmt: skip
     world, run = episode.world, scenario.run
+    spread = [pairwise_distance(setup.map.cells[world.pos])]  # per timestep, for the MPD
+
+    def step_done() -> None:
+        spread.append(pairwise_distance(setup.map.cells[world.pos]))
+        if on_step is not None:
+            on_step()
 
     def plan_step() -> np.ndarray:
         """Plan and commit one timestep; the agents that finished a goal."""
         arrived = episode.step()
-        if on_step is not None:
-            on_step()
+        step_done()
         return arrived
 
     physical = None
@@ -218,9 +226,8 @@ def run_seed(
                                       poses_path=out.poses if keep_trace else None,
                                       record_path=out.record if keep_trace else None)  # fmt: skip
     else:
-        episode.run(scenario.run.steps, after=_after_step(scenario.run, on_step))
+        episode.run(scenario.run.steps, after=_after_step(scenario.run, step_done))
     step_s = np.array(episode.plan_s)
-    positions, _ = world.history
     result: dict[str, Any] = {
         "seed": seed,
         "throughput": world.throughput,
@@ -230,7 +237,7 @@ def run_seed(
         "heuristic_s": setup.heuristic.build_seconds - heuristic_before,
         "heuristic_cached": cached,
         "wait_fraction": world.wait_fraction(),
-        "mpd": mean_pairwise_distance(setup.map.cells[positions]),
+        "mpd": float(np.mean(spread)),
         "wait_count": world.wait_count.tolist(),
         **time_course(*world_record(world), run.window, run.warmup_steps).figures(),
         "stopped_at": world.t if world.t < run.steps else None,

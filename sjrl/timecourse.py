@@ -138,8 +138,7 @@ def _verdict(goals: np.ndarray, moved: np.ndarray, window: int) -> tuple[str, in
 
 def world_record(world: World) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(goals[T], moved[T], last_goal_t[N])`` of a world's history, for :func:`time_course`."""
-    pos, ori = world.history
-    moved = ((pos[1:] != pos[:-1]) | (ori[1:] != ori[:-1])).any(axis=1)
+    moved = world.moved
     log = np.array(world.task_log, dtype=np.int64).reshape(-1, 4)
     done = log[log[:, 3] > 0]
     goals = np.bincount(done[:, 3], minlength=world.t + 1)[1:]

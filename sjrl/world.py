@@ -30,7 +30,9 @@ class World:
     their own: LoRR problems, the tasks of an external plan). ``starts`` gives the start
     vertices and orientations (two int arrays [N]); without it start vertices are
     distinct and uniform, orientations uniform. Every random choice comes from
-    ``numpy.random.default_rng(seed)``.
+    ``numpy.random.default_rng(seed)``. ``keep_history=False`` keeps no states of past
+    timesteps (no :attr:`history`, no :meth:`to_trace`), so that a long run's memory
+    stays flat; :attr:`moved` and the counters are kept either way.
     """
 
     def __init__(
@@ -41,8 +43,10 @@ class World:
         seed: int = 0,
         tasks: str | Path | Callable[[np.random.Generator], GoalStream] = "uniform",
         starts: tuple[np.ndarray, np.ndarray] | None = None,
+        keep_history: bool = True,
     ) -> None:
         self.map = map_
+        self.keep_history = keep_history
         self.model = get_model(model) if isinstance(model, str) else model
         if not 0 < num_agents <= map_.num_vertices:
             raise ValueError(
@@ -103,6 +107,7 @@ class World:
             self._assign(i)
         self._history_pos = [self.pos.copy()]
         self._history_ori = [self.ori.copy()]
+        self._moved = bytearray()  # per timestep: did any agent change vertex or orientation
 
     def _assign(self, agent: int) -> None:
         goal = self.goal_stream.next_goal(agent, int(self.pos[agent]))
@@ -150,8 +155,10 @@ class World:
             self.finished += 1
             self.finished_per_agent[i] += 1
             self._assign(int(i))
-        self._history_pos.append(self.pos.copy())
-        self._history_ori.append(self.ori.copy())
+        self._moved.append(self.just_moved)
+        if self.keep_history:
+            self._history_pos.append(self.pos.copy())
+            self._history_ori.append(self.ori.copy())
         return arrived
 
     # Results -------------------------------------------------------------------------
@@ -163,7 +170,14 @@ class World:
     @property
     def history(self) -> tuple[np.ndarray, np.ndarray]:
         """Vertices and orientations at every timestep so far: two arrays [t+1, N]."""
+        if not self.keep_history:
+            raise ValueError("this world keeps no history (it was made with keep_history=False)")
         return np.stack(self._history_pos), np.stack(self._history_ori)
+
+    @property
+    def moved(self) -> np.ndarray:
+        """``bool [t]``: whether any agent changed vertex or orientation at timesteps 1..t."""
+        return np.frombuffer(bytes(self._moved), dtype=np.bool_)
 
     def wait_fraction(self) -> float:
         """Share of agent-timesteps spent waiting (neither moving nor rotating)."""

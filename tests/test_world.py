@@ -71,6 +71,24 @@ def test_same_seed_same_trace_other_seed_other_trace(model, planner):
     assert traced(model, planner, 5) != a
 
 
+def test_a_world_without_history_keeps_only_what_each_step_needs():
+    kept = World(Map.from_text(SMALL), "r2", 6, seed=4)
+    lean = World(Map.from_text(SMALL), "r2", 6, seed=4, keep_history=False)
+    for w in (kept, lean):
+        planner = planner_for("causal_pibt", w, 4)
+        for t in range(40):  # every third timestep the whole fleet waits
+            w.step(np.full(6, W) if t % 3 == 0 else planner.plan(w))
+    pos, ori = kept.history
+    moved = ((pos[1:] != pos[:-1]) | (ori[1:] != ori[:-1])).any(axis=1)
+    assert moved.any() and not moved.all()
+    np.testing.assert_array_equal(kept.moved, moved)
+    np.testing.assert_array_equal(lean.moved, moved)
+    assert lean.task_log == kept.task_log and lean.t == kept.t == 40
+    assert len(lean._history_pos) == 1  # the start only
+    with pytest.raises(ValueError, match="keeps no history"):
+        lean.to_trace()
+
+
 def test_reset_replays_the_episode():
     w = World(Map.from_text(SMALL), "robust", 5, seed=2)
     first = (w.pos.copy(), w.ori.copy(), w.goal.copy())

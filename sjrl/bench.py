@@ -7,8 +7,9 @@ Suites, each printing a table and optionally adding to one JSON file:
   random-32-32-20 for comparison with other implementations;
 - ``large``: causal_pibt (r2) on warehouse_large and sortation_large at
   ``--large-agents`` (1,000 and 10,000) agents for ``--large-steps`` (1,000) timesteps
-  with on-demand tables, each case in a process of its own: planner time per timestep,
-  the first timestep (every agent's first table), heuristic seconds and peak memory;
+  with on-demand tables, each case in a process of its own (with ``--ray``, a Ray task
+  in a fresh worker): planner time per timestep, the first timestep (every agent's first
+  table), heuristic seconds and peak memory;
 - ``throughput``: mean and std over seeds of every planner/model pair with uniform and
   expert guidance on warehouse_small and sortation_small;
 - ``learning``: agent-policy inference per timestep at ``--agents`` on warehouse_small
@@ -48,7 +49,7 @@ from sjrl.errors import GuidanceError, UsageError
 from sjrl.guidance import HeuristicTable, resolve
 from sjrl.kinematics import get_model
 from sjrl.planners.online import OnlineGuidance
-from sjrl.pool import in_fresh_process
+from sjrl.pool import Backend, in_fresh_process, map_units
 from sjrl.timecourse import DEFAULT_WINDOW, time_course, world_record
 
 TRAIN_MAP = "warehouse:rows=2,cols=4"  # scenarios/train_small_warehouse.toml's map
@@ -106,6 +107,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="agent counts on the large maps")  # fmt: skip
     parser.add_argument("--large-steps", type=_positive_int, default=1000,
                         help="timesteps on the large maps")  # fmt: skip
+    parser.add_argument(
+        "--ray", nargs="?", const="", metavar="ADDRESS",
+        help="run each case of --suite large as a Ray task in a fresh worker (needs pip "
+        "install 'sjrl[ray]'): on the cluster at ADDRESS (auto, HOST:6379) or $RAY_ADDRESS, "
+        "else on a local Ray instance of one CPU, one case at a time",
+    )  # fmt: skip
     parser.add_argument(
         "--maps",
         type=Path,
@@ -238,13 +245,23 @@ LARGE_MAPS = ("warehouse_large", "sortation_large")
 
 
 def large_suite(args) -> list[dict]:
+    units = [(map_name, args.maps, agents, args.large_steps)
+             for map_name in LARGE_MAPS for agents in args.large_agents]  # fmt: skip
+
+    def report(_: int, row: dict) -> None:
+        print(f"  {row['map']} N={row['agents']}: first step {row['planner_ms_first_step']:.0f} "
+              f"ms, {row['planner_ms_per_step']:.1f} ms/step", flush=True)  # fmt: skip
+
+    if args.ray is not None:
+        # One CPU on a local instance: one case at a time, as without Ray, so that no case
+        # shares the machine with another. A cluster runs cases side by side where it has
+        # free CPUs, and then their timings share the nodes.
+        backend = Backend("ray", args.ray or None)
+        return map_units(_large_case, units, 1, on_result=report, backend=backend, fresh=True)
     rows = []
-    for map_name in LARGE_MAPS:
-        for agents in args.large_agents:
-            unit = (map_name, args.maps, agents, args.large_steps)
-            rows.append(in_fresh_process(_large_case, unit))
-            print(f"  {map_name} N={agents}: first step {rows[-1]['planner_ms_first_step']:.0f} "
-                  f"ms, {rows[-1]['planner_ms_per_step']:.1f} ms/step", flush=True)  # fmt: skip
+    for unit in units:
+        rows.append(in_fresh_process(_large_case, unit))
+        report(len(rows) - 1, rows[-1])
     return rows
 
 

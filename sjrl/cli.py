@@ -199,6 +199,7 @@ def _add_overrides(g: argparse._ArgumentGroup) -> None:
         help="parallel processes over seeds ([run] jobs; default 1); results are the same "
         "for any J",
     )
+    _add_ray(g, "seed")
     _add_time_course(g)
 
 
@@ -303,6 +304,29 @@ def _add_results(parser: argparse._ActionsContainer, unit: str) -> None:
         help=f"read the finished {unit}s back from the results file (same configuration) "
         "and run only the rest; the outputs cover all of them",
     )
+
+
+def _add_ray(parser: argparse._ActionsContainer, unit: str, cpus: str = "--jobs",
+             table: str = "run") -> None:  # fmt: skip
+    """``--ray [ADDRESS]`` (sjrl.pool), on run, compare, eval, bench and train."""
+    parser.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        metavar="ADDRESS",
+        help=f"run every {unit} as a Ray task (needs pip install 'sjrl[ray]'): on the cluster "
+        f"at ADDRESS (auto, HOST:6379, ray://HOST:10001), else at [{table}] ray_address or "
+        f"$RAY_ADDRESS, else on a local Ray instance with {cpus} CPUs ([{table}] backend); "
+        "the figures are the same as without Ray",
+    )
+
+
+def _ray_overrides(args: argparse.Namespace) -> dict[str, str | None]:
+    """``--ray [ADDRESS]`` as scenario overrides: backend and ray_address (None keeps the
+    scenario's)."""
+    if args.ray is None:
+        return {"backend": None, "ray_address": None}
+    return {"backend": "ray", "ray_address": args.ray or None}
 
 
 def _add_quiet(parser: argparse.ArgumentParser, what: str) -> None:
@@ -430,8 +454,9 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
         "--pairs",
         nargs="+",
         metavar="MODEL:PLANNER",
-        help="models and planners to sweep; a plug-in as MODEL:package.module:Class "
-        f"(default: {' '.join(f'{m}:{p}' for m, p in DEFAULT_PAIRS)}; none with --plan alone)",
+        help="models and planners to sweep; a plug-in as MODEL:package.module:Class, a "
+        "learned planner with its own checkpoint as MODEL:PLANNER@CHECKPOINT "
+        f"(default: {' '.join(map(str, DEFAULT_PAIRS))}; none with --plan alone)",
     )
     p.add_argument(
         "--plan",
@@ -460,6 +485,7 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     _add_seed_flags(p, "e.g. --seeds 0 1 2 ([run] seeds)")
     _add_time_course(p, stop=False)
     p.add_argument("--jobs", type=int, default=1, help="variants run in parallel processes")
+    _add_ray(p, "variant")
     p.add_argument("--json", metavar="PATH", help="write the comparison as JSON")
     _add_results(p, "variant")
     p.add_argument("--png", metavar="PATH.png", help="draw throughput and clearance curves")
@@ -490,6 +516,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="continue from NAME.state.pt if it exists",
     )
+    _add_ray(p, "rollout and scoring run", cpus="[train] workers", table="train")
     _add_quiet(p, "no progress bar and no closing lines")
     p.set_defaults(func=cmd_train)
 
@@ -558,6 +585,9 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     _add_seed_flags(p, "e.g. --seeds $(seq 5000 5127), seeds no training used")
     p.add_argument("--json", metavar="PATH", help="write the curves as JSON")
     _add_results(p, "point")
+    p.add_argument("--jobs", type=int, metavar="J",
+                   help="points run in parallel processes ([run] jobs; default 1)")  # fmt: skip
+    _add_ray(p, "point")
     p.add_argument("--png", metavar="PATH.png", help="draw throughput against agents")
     p.add_argument(
         "--timeline",
@@ -640,7 +670,9 @@ def _run_scenario(args: argparse.Namespace):
         scenario = problem_scenario(args.scenario)
     else:
         scenario = load_scenario(args.scenario)
-    flags = {flag: getattr(args, flag) for flag in FLAG_KEYS if flag != "seeds"}
+    flags = {flag: getattr(args, flag) for flag in FLAG_KEYS
+             if flag not in ("seeds", "backend", "ray_address")}  # fmt: skip
+    flags.update(_ray_overrides(args))
     settings = [parse_setting(text) for text in args.set]
     return scenario.with_settings(settings).with_overrides(seeds=_seeds(args), **flags)
 
@@ -774,7 +806,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     settings = [parse_setting(text) for text in args.set]
     scenario = load_scenario(args.scenario).with_settings(settings).with_overrides(
         agents=args.agents, steps=args.steps, seeds=_seeds(args), window=args.window,
-        warmup=args.warmup,
+        warmup=args.warmup, **_ray_overrides(args),
     )  # fmt: skip
     if args.pairs is None:  # the default pairs, unless only plans are compared
         pairs = () if args.plan else compare.DEFAULT_PAIRS
@@ -815,6 +847,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(
             scenario, train=dataclasses.replace(scenario.train, method=args.method)
         )
+    ray = {k: v for k, v in _ray_overrides(args).items() if v is not None}
+    if ray:
+        scenario = dataclasses.replace(scenario, train=dataclasses.replace(scenario.train, **ray))
     if args.iterations is not None and args.iterations < 1:
         raise UsageError(f"--iterations: must be a positive integer, got {args.iterations}")
     if args.device == "cuda":
@@ -846,7 +881,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario).with_overrides(
         steps=args.steps, seeds=_seeds(args), window=args.window, warmup=args.warmup,
-        stop_on_gridlock=args.stop_on_gridlock,
+        stop_on_gridlock=args.stop_on_gridlock, jobs=args.jobs, **_ray_overrides(args),
     )  # fmt: skip
     if args.graph is not None:
         try:

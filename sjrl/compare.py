@@ -17,23 +17,35 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import sjrl
 from sjrl.errors import ScenarioError
 from sjrl.planners.plugin import is_known, planner_models
-from sjrl.pool import map_units
-from sjrl.registry import DISPATCH_MODES, DISTURBANCE_LEVELS, default_planner
+from sjrl.pool import LOCAL, Backend, map_units
+from sjrl.registry import CHECKPOINT_PLANNERS, DISPATCH_MODES, DISTURBANCE_LEVELS, default_planner
 from sjrl.results import ResultsFile
-from sjrl.scenario import Scenario
+from sjrl.scenario import PLACEMENT_KEYS, Scenario
 
 if TYPE_CHECKING:  # sjrl.execute loads the runner: only when plans are compared
     from sjrl import execute
 
+class Pair(NamedTuple):
+    """A model and its planner in the sweep; a learned planner with its own ``checkpoint``
+    (``MODEL:PLANNER@CHECKPOINT``) or, without one, the base scenario's."""
+
+    model: str
+    planner: str
+    checkpoint: str | None = None
+
+    def __str__(self) -> str:
+        return f"{self.model}:{self.planner}" + (f"@{self.checkpoint}" if self.checkpoint else "")
+
+
 # The seed paper's model with its planner, the standard model with PIBT, and the two
 # ablation models that keep one of r2's two ingredients each.
-DEFAULT_PAIRS = (("r2", "causal_pibt"), ("standard", "pibt"), ("rotation", "pibt"),
-                 ("robust", "causal_pibt"))  # fmt: skip
+DEFAULT_PAIRS = (Pair("r2", "causal_pibt"), Pair("standard", "pibt"), Pair("rotation", "pibt"),
+                 Pair("robust", "causal_pibt"))  # fmt: skip
 DEFAULT_LEVELS = ("none", "delay10", "delay30")
 # The figures of each variant, in table order: (summary key, column title, format).
 COLUMNS = (
@@ -51,36 +63,44 @@ COLUMNS = (
 )
 
 
-def parse_pair(text: str) -> tuple[str, str]:
-    """``MODEL:PLANNER`` (or ``MODEL`` for its default planner) -> (model, planner); the
-    planner may be a plug-in, ``MODEL:package.module:Class`` (split at the first colon)."""
-    model, _, planner = text.partition(":")
+def parse_pair(text: str) -> Pair:
+    """``MODEL:PLANNER`` (or ``MODEL`` for its default planner), optionally
+    ``@CHECKPOINT`` for a learned planner's own checkpoint; the planner may be a plug-in,
+    ``MODEL:package.module:Class`` (split at the first colon)."""
+    pair, _, checkpoint = text.partition("@")
+    model, _, planner = pair.partition(":")
     if not planner:
         planner = default_planner(model)
+    if checkpoint and planner not in CHECKPOINT_PLANNERS:
+        raise ScenarioError(f"--pairs: {text!r}: planner {planner} takes no checkpoint")
     try:
         models = planner_models(planner) if is_known(planner) else ()
     except ValueError as err:  # a plug-in that does not load
         raise ScenarioError(f"--pairs: {text!r}: {err}") from None
     if model not in models:
         raise ScenarioError(f"--pairs: {text!r} is not a MODEL:PLANNER pair a planner supports")
-    return model, planner
+    return Pair(model, planner, checkpoint or None)
 
 
 def variants(
     scenario: Scenario,
-    pairs: tuple[tuple[str, str], ...] = DEFAULT_PAIRS,
+    pairs: tuple[Pair, ...] = DEFAULT_PAIRS,
     modes: tuple[str, ...] = DISPATCH_MODES,
     levels: tuple[str, ...] = DEFAULT_LEVELS,
 ) -> list[Scenario]:
-    """The physical scenarios of the sweep, in table order."""
+    """The physical scenarios of the sweep, in table order. A pair's checkpoint replaces
+    the base scenario's; a planner that takes none runs without it."""
     _check_sweep(modes, levels)
     out = []
-    for model, planner in pairs:
+    for pair in pairs:
+        checkpoint = pair.checkpoint if pair.planner in CHECKPOINT_PLANNERS else ""
+        base = scenario.with_overrides(model=pair.model, planner=pair.planner,
+                                       checkpoint=checkpoint)  # fmt: skip
         for mode in modes:
             for name in levels:
                 out.append(
                     dataclasses.replace(
-                        scenario.with_overrides(model=model, planner=planner),
+                        base,
                         execution=dataclasses.replace(
                             scenario.execution, mode="physics", dispatch=mode
                         ),
@@ -164,8 +184,11 @@ def _run_variant(variant: Scenario | PlanVariant) -> dict[str, Any]:
         from sjrl import runner
 
         scenario = variant
-        summary = runner.summary_json(runner.run_scenario(scenario, jobs=1))
+        # The variant is the unit: its seeds run in its own process, wherever that is.
+        summary = runner.summary_json(runner.run_scenario(scenario, jobs=1, backend=LOCAL))
         row = {"model": scenario.model, "planner": scenario.planner.name}
+        if scenario.planner.checkpoint is not None:
+            row["checkpoint"] = str(scenario.planner.checkpoint)
     return {
         **row,
         "dispatch": scenario.execution.dispatch,
@@ -183,15 +206,17 @@ def variant_key(variant: Scenario | PlanVariant) -> dict[str, str]:
     where = {"dispatch": scenario.execution.dispatch, "level": scenario.disturbance.level}
     if isinstance(variant, PlanVariant):
         return {"plan": str(variant.plan.source), **where}
-    return {"model": scenario.model, "planner": scenario.planner.name, **where}
+    checkpoint = scenario.planner.checkpoint
+    which = {} if checkpoint is None else {"checkpoint": str(checkpoint)}
+    return {"model": scenario.model, "planner": scenario.planner.name, **which, **where}
 
 
 def results_config(scenario: Scenario) -> dict[str, Any]:
     """What every variant's result depends on besides its key: the base scenario without
-    its output files and jobs (the configuration of a results file, sjrl.results)."""
+    its output files, jobs and backend (the configuration of a results file, sjrl.results)."""
     tables = scenario.to_dict()
     del tables["output"]
-    tables["run"] = {k: v for k, v in tables["run"].items() if k != "jobs"}
+    tables["run"] = {k: v for k, v in tables["run"].items() if k not in PLACEMENT_KEYS}
     return {"compare": sjrl.__version__, "scenario": tables}
 
 
@@ -201,8 +226,10 @@ def run_compare(
     jobs: int = 1,
     progress: bool = False,
     results: ResultsFile | None = None,
+    backend: Backend | None = None,
 ) -> dict[str, Any]:
-    """Run every variant (in ``jobs`` processes) and return the comparison document.
+    """Run every variant (in ``jobs`` processes, or as Ray tasks: ``backend``, default
+    the scenario's ``[run] backend``) and return the comparison document.
 
     With ``results`` (a results file of :func:`results_config`) each variant is appended
     as it finishes, and variants already in it are read back instead of run."""
@@ -216,7 +243,8 @@ def run_compare(
             results.append(keys[todo[j]], result)
 
     ran = map_units(_run_variant, [sweep[i] for i in todo], jobs, progress, desc="compare",
-                    unit="run", on_result=append)  # fmt: skip
+                    unit="run", on_result=append,
+                    backend=scenario.run.pool if backend is None else backend)  # fmt: skip
     done.update(zip(todo, ran, strict=True))
     return {
         "scenario": scenario.name,
@@ -230,22 +258,40 @@ def run_compare(
     }
 
 
-def _mean(variant: dict[str, Any], key: str) -> float:
-    """The variant's mean of ``key``; NaN for a figure its fidelity does not measure (the
-    ticks fidelity has no geometry: clearance, contacts)."""
+def _stat(variant: dict[str, Any], key: str, stat: str = "mean") -> float:
+    """The variant's ``stat`` (mean or std over seeds) of ``key``; NaN for a figure its
+    fidelity does not measure (the ticks fidelity has no geometry: clearance, contacts)."""
     value = variant["physical"][key] if key in variant["physical"] else variant[key]
-    value = value["mean"] if isinstance(value, dict) else value
+    if isinstance(value, dict):
+        value = value.get(stat)
+    elif stat == "std":  # a figure summarised without a spread
+        value = None
     return math.nan if value is None else float(value)
 
 
+def _planner_label(variant: dict[str, Any]) -> str:
+    """The planner, with the name of its checkpoint where the pair gave one."""
+    checkpoint = variant.get("checkpoint")
+    return variant["planner"] + (f"@{Path(checkpoint).name}" if checkpoint else "")
+
+
+def _cell(variant: dict[str, Any], key: str, fmt: str, spread: bool) -> str:
+    """``mean ± std`` over seeds with ``spread``, else (one seed) the mean alone."""
+    mean, std = _stat(variant, key), _stat(variant, key, "std")
+    if not spread or math.isnan(std):
+        return fmt.format(mean)
+    return f"{fmt.format(mean)} ± {fmt.format(std)}"
+
+
 def format_table(document: dict[str, Any]) -> str:
-    """One row per variant: mean figures over seeds."""
+    """One row per variant: mean ± std of each figure over seeds."""
     head = ["model", "planner", "dispatch", "level", *(title for _, title, _ in COLUMNS),
             "grid verdict"]  # fmt: skip
     rows = [head]
+    spread = len(document["seeds"]) > 1
     for v in document["variants"]:
-        cells = [v["model"], v["planner"], v["dispatch"], v["level"]]
-        cells += [fmt.format(_mean(v, key)) for key, _, fmt in COLUMNS]
+        cells = [v["model"], _planner_label(v), v["dispatch"], v["level"]]
+        cells += [_cell(v, key, fmt, spread) for key, _, fmt in COLUMNS]
         rows.append([*cells, v["grid_time_course"]["verdict"]])
     widths = [max(len(r[c]) for r in rows) for c in range(len(head))]
     lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
@@ -254,7 +300,8 @@ def format_table(document: dict[str, Any]) -> str:
 
 
 def plot(document: dict[str, Any], path: str | Path) -> Path:
-    """Physical throughput and minimum clearance against disturbance level (PNG)."""
+    """Physical throughput and minimum clearance against disturbance level, with error
+    bars of one standard deviation over seeds (PNG)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -263,13 +310,14 @@ def plot(document: dict[str, Any], path: str | Path) -> Path:
     axes = fig.subplots(1, 2)
     lines: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for v in document["variants"]:
-        lines.setdefault((f"{v['model']} + {v['planner']}", v["dispatch"]), []).append(v)
+        lines.setdefault((f"{v['model']} + {_planner_label(v)}", v["dispatch"]), []).append(v)
     levels = list(dict.fromkeys(v["level"] for v in document["variants"]))
     for (label, mode), vs in lines.items():
         x = [levels.index(v["level"]) for v in vs]
         style = "-o" if mode == "adg" else "--s"
         for ax, key in zip(axes, ("throughput_per_nominal_step", "min_clearance_m"), strict=True):
-            ax.plot(x, [_mean(v, key) for v in vs], style, label=f"{label}, {mode}")
+            ax.errorbar(x, [_stat(v, key) for v in vs], yerr=[_stat(v, key, "std") for v in vs],
+                        fmt=style, capsize=3, label=f"{label}, {mode}")  # fmt: skip
     for ax, title in zip(
         axes,
         ("physical throughput (goals per nominal timestep)", "minimum clearance (m)"),

@@ -17,6 +17,7 @@ and its agent policy's.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import statistics
@@ -27,9 +28,10 @@ from typing import Any
 import sjrl
 from sjrl.errors import ScenarioError
 from sjrl.grid import load_map
+from sjrl.pool import LOCAL, Backend, map_units
 from sjrl.registry import EVAL_METHODS, LEARNED_PLANNERS
 from sjrl.results import ResultsFile
-from sjrl.scenario import Scenario
+from sjrl.scenario import PLACEMENT_KEYS, Scenario
 
 DEFAULT_AGENTS = tuple(range(32, 321, 32))  # the paper's 32..320 in steps of 32
 # The run-summary figures of every point of a curve (mean, std and per seed each).
@@ -85,7 +87,8 @@ def results_config(scenario: Scenario) -> dict[str, Any]:
     sjrl.results)."""
     tables = scenario.to_dict()
     del tables["output"]
-    tables["run"] = {k: v for k, v in tables["run"].items() if k not in ("seeds", "jobs")}
+    tables["run"] = {k: v for k, v in tables["run"].items()
+                     if k not in ("seeds", *PLACEMENT_KEYS)}  # fmt: skip
     return {"eval": sjrl.__version__, "scenario": tables}
 
 
@@ -95,12 +98,14 @@ def point_key(scenario: Scenario, method: str, agents: int, checkpoint: Path | N
             "agents": agents, "seeds": list(scenario.run.seeds)}  # fmt: skip
 
 
-def _run_point(scenario: Scenario, keep_waits: bool, progress: bool) -> dict[str, Any]:
-    """One point: its figures, and with ``keep_waits`` the first seed's wait counts (for
-    the heatmap)."""
+def _run_point(unit: tuple[Scenario, bool], progress: bool = False) -> dict[str, Any]:
+    """One point ``(scenario, keep_waits)``: its figures, and with ``keep_waits`` the
+    first seed's wait counts (for the heatmap)."""
     from sjrl.runner import run_scenario
 
-    summary = run_scenario(scenario, jobs=1, progress=progress)
+    scenario, keep_waits = unit
+    # The point is the unit: its seeds run in its own process, wherever that is.
+    summary = run_scenario(scenario, jobs=1, progress=progress, backend=LOCAL)
     course = summary["time_course"]
     point = {
         "agents": scenario.agents.count,
@@ -120,41 +125,54 @@ def run_eval(
     heatmap_dir: Path | None = None,
     progress: bool = False,
     results: ResultsFile | None = None,
+    backend: Backend | None = None,
 ) -> dict[str, Any]:
     """Run every method at every agent count; the evaluation document.
 
-    With ``results`` (a results file of :func:`results_config`) each point is appended as
-    it finishes, and points already in it are read back instead of run."""
+    The points run one after the other in this process, or in ``[run] jobs`` processes,
+    or as Ray tasks (``backend``, default the scenario's ``[run] backend``). With
+    ``results`` (a results file of :func:`results_config`) each point is appended as it
+    finishes, and points already in it are read back instead of run."""
     from sjrl.metrics import wait_heatmap
 
+    backend = scenario.run.pool if backend is None else backend
     free = load_map(scenario.map.spec()).num_vertices
     counts = tuple(n for n in agent_counts if n <= free)
-    curves: dict[str, list[dict[str, Any]]] = {}
-    for method, checkpoint in methods.items():
-        curves[method] = []
-        for n in counts:
-            key = point_key(scenario, method, n, checkpoint)
-            unit = None if results is None else results.get(key)
-            if unit is None:
-                unit = _run_point(variant(scenario, method, n, checkpoint),
-                                  n == scenario.agents.count, progress)  # fmt: skip
-                if results is not None:
-                    results.append(key, unit)
-            point = dict(unit["point"])
-            curves[method].append(point)
-            if heatmap_dir is not None and n == scenario.agents.count:
-                path = wait_heatmap(
-                    load_map(scenario.map.spec()),
-                    unit["wait_count"],
-                    Path(heatmap_dir) / f"{scenario.name}-{method}-{n}.png",
-                    model=scenario.model,
-                    planner=method,
-                )
-                point["heatmap"] = str(path)
+    points = [(method, checkpoint, n) for method, checkpoint in methods.items() for n in counts]
+    keys = [point_key(scenario, method, n, checkpoint) for method, checkpoint, n in points]
+    done = {} if results is None else {i: results.get(key) for i, key in enumerate(keys)}
+    done = {i: unit for i, unit in done.items() if unit is not None}
+    todo = [i for i in range(len(points)) if i not in done]
+
+    def append(j: int, unit: dict[str, Any]) -> None:
+        if results is not None:
+            results.append(keys[todo[j]], unit)
+
+    # In this process, each point shows its own bar over timesteps; else one over points.
+    here = scenario.run.jobs == 1 and backend.kind == "local"
+    units = [(variant(scenario, method, n, checkpoint), n == scenario.agents.count)
+             for method, checkpoint, n in (points[i] for i in todo)]  # fmt: skip
+    ran = map_units(functools.partial(_run_point, progress=progress and here), units,
+                    scenario.run.jobs, progress=progress and not here, desc="eval",
+                    unit="point", on_result=append, backend=backend)  # fmt: skip
+    done.update(zip(todo, ran, strict=True))
+    curves: dict[str, list[dict[str, Any]]] = {method: [] for method in methods}
+    for i, (method, _, n) in enumerate(points):
+        point = dict(done[i]["point"])
+        curves[method].append(point)
+        if heatmap_dir is not None and n == scenario.agents.count:
+            path = wait_heatmap(
+                load_map(scenario.map.spec()),
+                done[i]["wait_count"],
+                Path(heatmap_dir) / f"{scenario.name}-{method}-{n}.png",
+                model=scenario.model,
+                planner=method,
+            )
+            point["heatmap"] = str(path)
     if "norl" in curves:
-        for method, points in curves.items():
+        for method, curve in curves.items():
             if method != "norl":
-                for point, base in zip(points, curves["norl"], strict=True):
+                for point, base in zip(curve, curves["norl"], strict=True):
                     point["gain_over_norl"] = paired_gain(
                         point["throughput"]["per_seed"], base["throughput"]["per_seed"]
                     )

@@ -36,9 +36,12 @@ PLANNERS: dict[str, tuple[str, ...]] = {
     "serl": ("r2", "robust"),
     "sjrl": ("r2", "robust"),
     "cmaes": ("r2", "robust"),
+    # Learned, standard model: PIBT shielding an agent policy trained by imitation of PIBT
+    # under the expert graph (SILLM style, sjrl.learn.imitation).
+    "sillm": ("standard",),
 }
 # The learned planners, which are also the methods `sjrl train` trains.
-LEARNED_PLANNERS = ("sarl", "serl", "sjrl", "cmaes")
+LEARNED_PLANNERS = ("sarl", "serl", "sjrl", "cmaes", "sillm")
 # The planners an agent policy acts within ([train] shield): Causal PIBT, and the naive
 # shields of the ablation, which run such a policy with a checkpoint of their own.
 SHIELDS = ("causal_pibt", "nvcs", "nacs")
@@ -48,13 +51,16 @@ CHECKPOINT_PLANNERS = (*LEARNED_PLANNERS, "nvcs", "nacs")
 PLANNER_ENTRY_POINTS = "sjrl.planners"
 # The agent policy's reward ([train] reward): own + mean of the 5x5 view (the seed's), or own.
 REWARDS = ("shared", "own")
-# `sjrl eval`'s methods: NORL (causal_pibt without a checkpoint) and the learned planners.
-EVAL_METHODS = ("norl", *LEARNED_PLANNERS)
+# `sjrl eval`'s methods: NORL (causal_pibt without a checkpoint) and the learned planners
+# that plan for its models (sillm plans for standard, where NORL does not run).
+EVAL_METHODS = ("norl", *(p for p in LEARNED_PLANNERS if DEFAULT_MODEL in PLANNERS[p]))
 
 # A run's stall verdict (sjrl.timecourse), from good to worst.
 VERDICTS = ("ok", "livelock", "gridlock")
 
 GUIDANCE_NAMED = ("uniform", "expert")
+# Where a sweep's units run (sjrl.pool): this machine's process pool, or Ray tasks.
+BACKENDS = ("local", "ray")
 EXECUTION_MODES = ("grid", "physics")
 DISPATCH_MODES = ("adg", "timed")
 # League of Robot Runners files (sjrl.lorr, docs/lorr.md): the kit versions read and
@@ -89,6 +95,7 @@ def default_planner(model: str | None) -> str:
 
 
 __all__ = [
+    "BACKENDS",
     "CHECKPOINT_PLANNERS",
     "DEFAULT_MODEL",
     "DISPATCH_MODES",

@@ -28,10 +28,10 @@ from sjrl.grid import Map, load_map
 from sjrl.guidance import HeuristicTable, cost_digest, resolve
 from sjrl.kinematics import get_model
 from sjrl.metrics import pairwise_distance, seed_stats
-from sjrl.pool import map_units
+from sjrl.pool import Backend, map_units
 from sjrl.registry import GUIDANCE_NAMED, VERDICTS
 from sjrl.results import ResultsFile
-from sjrl.scenario import Scenario, check_agents_fit
+from sjrl.scenario import PLACEMENT_KEYS, Scenario, check_agents_fit
 from sjrl.timecourse import StallWatch, time_course, world_record
 
 CACHE_ENV = "SJRL_CACHE_DIR"
@@ -323,6 +323,7 @@ def run_scenario(
     keep_trace_of_first_seed: bool = False,
     setup: Setup | None = None,
     results: ResultsFile | None = None,
+    backend: Backend | None = None,
 ) -> dict[str, Any]:
     """Run every seed of ``scenario`` and return the run summary (docs/cli.md).
 
@@ -337,8 +338,12 @@ def run_scenario(
     With ``results`` (a results file of :func:`results_config`) each seed's result is
     appended as it finishes, and seeds already in it are read back instead of run; the
     first seed runs again when its trace is kept (traces are not stored in the file).
+
+    ``backend`` (default: the scenario's ``[run] backend``, sjrl.pool) says where the
+    seeds run; on Ray every seed is a Ray task, even with one job.
     """
     start = time.perf_counter()
+    backend = scenario.run.pool if backend is None else backend
     seeds = list(scenario.run.seeds)
     jobs = min(scenario.run.jobs if jobs is None else jobs, len(seeds))
     if jobs < 1:
@@ -355,10 +360,10 @@ def run_scenario(
     todo = [i for i in range(len(seeds)) if i not in done]
     todo_seeds, todo_keep = [seeds[i] for i in todo], [keep[i] for i in todo]
     on_result = None if results is None else functools.partial(_append_seed, results)
-    if jobs == 1:
+    if jobs == 1 and backend.kind == "local":
         ran = _run_sequential(scenario, todo_seeds, todo_keep, setup, show, on_result)
     else:
-        ran = _run_parallel(scenario, todo_seeds, todo_keep, jobs, show, on_result)
+        ran = _run_parallel(scenario, todo_seeds, todo_keep, jobs, show, on_result, backend)
     done.update(zip(todo, ran, strict=True))
     per_seed = [done[i] for i in range(len(seeds))]
     summary = _summarize(scenario, setup, per_seed, jobs)
@@ -370,11 +375,12 @@ def run_scenario(
 
 def results_config(scenario: Scenario, setup: Setup) -> dict[str, Any]:
     """What every seed's result depends on: the configuration of a run's results file
-    (sjrl.results). Not the seeds (they are the units), the jobs (results do not depend
-    on them) or the output files."""
+    (sjrl.results). Not the seeds (they are the units), the jobs and backend (results do
+    not depend on them) or the output files."""
     tables = scenario.to_dict()
     del tables["output"]
-    tables["run"] = {k: v for k, v in tables["run"].items() if k not in ("seeds", "jobs")}
+    tables["run"] = {k: v for k, v in tables["run"].items()
+                     if k not in ("seeds", *PLACEMENT_KEYS)}  # fmt: skip
     described = {k: v for k, v in describe(scenario, setup).items() if k != "seeds"}
     return {"run": described, "scenario": tables}
 
@@ -410,12 +416,14 @@ def _run_sequential(scenario, seeds, keep, setup, show, on_result=None) -> list[
     return results
 
 
-def _run_parallel(scenario, seeds, keep, jobs, show, on_result=None) -> list[dict[str, Any]]:
+def _run_parallel(scenario, seeds, keep, jobs, show, on_result=None,
+                  backend: Backend | None = None) -> list[dict[str, Any]]:  # fmt: skip
     job = functools.partial(_run_seed_job, scenario)
     each = None if on_result is None else (lambda i, result: on_result(result))
+    where = "Ray" if backend is not None and backend.kind == "ray" else f"{jobs} processes"
     return map_units(job, list(zip(seeds, keep, strict=True)), jobs, progress=show, unit="seed",
-                     desc=f"{len(seeds)} seeds on {jobs} processes",
-                     on_result=each)  # fmt: skip
+                     desc=f"{len(seeds)} seeds on {where}", on_result=each,
+                     backend=backend or Backend())  # fmt: skip
 
 
 def describe(scenario: Scenario, setup: Setup) -> dict[str, Any]:

@@ -27,7 +27,9 @@ from sjrl.physics.params import DisturbanceParams, RobotParams, level
 from sjrl.planners.online import DEFAULT_WEIGHT as ONLINE_WEIGHT
 from sjrl.planners.online import OnlineGuidance
 from sjrl.planners.plugin import is_known, is_plugin, planner_models, planner_names
+from sjrl.pool import Backend
 from sjrl.registry import (
+    BACKENDS,
     CHECKPOINT_PLANNERS,
     DEFAULT_MODEL,
     DISPATCH_MODES,
@@ -102,6 +104,15 @@ def _existing_file(path: Path, table: str, key: str, what: str = "file") -> None
     if not path.is_file():
         state = "is a directory" if path.is_dir() else "not found"
         raise ScenarioError(f"{what} {state}: {path}", table=table, key=key)
+
+
+def _backend(spec: Any, table: str) -> None:
+    """A spec's ``backend`` and ``ray_address`` (the address is kept, and used, only under
+    ``backend = "ray"``, so that a scenario can name its cluster and ``--ray`` use it)."""
+    _choice(spec.backend, BACKENDS, table, "backend")
+    if spec.ray_address is not None and not _string(spec.ray_address, table, "ray_address"):
+        raise ScenarioError('must be an address such as "auto" or "HOST:6379", got ""',
+                            table=table, key="ray_address")  # fmt: skip
 
 
 def _seeds(value: Any, table: str = "run", key: str = "seeds") -> tuple[int, ...]:
@@ -393,14 +404,18 @@ class PlannerSpec:
 
 @dataclass(frozen=True)
 class RunSpec:
-    """How long to run, with which seeds (one run per seed), on how many processes, and
-    how its time course is read (sjrl.timecourse): ``window`` timesteps per throughput
-    window and stall verdict, ``warmup`` timesteps before the steady state (None: the
-    first half of the run), and whether a seed ends at its first stall verdict."""
+    """How long to run, with which seeds (one run per seed), on how many processes and
+    where (``backend``: this machine's process pool or Ray tasks, sjrl.pool; ``ray_address``
+    the cluster, None: a local Ray instance), and how its time course is read
+    (sjrl.timecourse): ``window`` timesteps per throughput window and stall verdict,
+    ``warmup`` timesteps before the steady state (None: the first half of the run), and
+    whether a seed ends at its first stall verdict."""
 
     steps: int = DEFAULT_STEPS
     seeds: tuple[int, ...] = (0,)  # __post_init__ reads an int n as seeds 0..n-1
     jobs: int = 1
+    backend: str = "local"
+    ray_address: str | None = None
     window: int = DEFAULT_WINDOW
     warmup: int | None = None
     stop_on_gridlock: bool = False
@@ -409,6 +424,7 @@ class RunSpec:
         _positive_int(self.steps, "run", "steps")
         object.__setattr__(self, "seeds", _seeds(self.seeds))
         _positive_int(self.jobs, "run", "jobs")
+        _backend(self, "run")
         _positive_int(self.window, "run", "window")
         if self.warmup is not None:
             _non_negative_int(self.warmup, "run", "warmup")
@@ -427,6 +443,16 @@ class RunSpec:
     def warmup_steps(self) -> int:
         """The warm-up in timesteps: ``warmup``, or half the run."""
         return self.steps // 2 if self.warmup is None else self.warmup
+
+    @property
+    def pool(self) -> Backend:
+        """Where the seeds run (sjrl.pool)."""
+        return Backend(self.backend, self.ray_address if self.backend == "ray" else None)
+
+
+# The [run] keys that say where the seeds run, not what they compute: a results file's
+# configuration (sjrl.results) leaves them out, so that a sweep resumes on any backend.
+PLACEMENT_KEYS = ("jobs", "backend", "ray_address")
 
 
 @dataclass(frozen=True)
@@ -550,6 +576,8 @@ class TrainSpec:
     shield: str = "causal_pibt"  # sarl: the planner the agent policy acts within
     reward: str = "shared"  # sarl, sjrl: "shared" (the seed's, + 5x5 mean) or "own"
     workers: int = 1  # processes for an iteration's rollouts and scoring runs
+    backend: str = "local"  # where they run: "local" processes or "ray" tasks (sjrl.pool)
+    ray_address: str | None = None  # the Ray cluster; None: a local Ray instance
     # The checkpoint's path stem; default models/policies/SCENARIO-METHOD.
     out: Path | None = _reads(_optional_path)
 
@@ -566,12 +594,18 @@ class TrainSpec:
         for key in ("iterations", "rollout_steps", "rollouts", "popsize", "scoring_seeds",
                     "workers"):  # fmt: skip
             _positive_int(getattr(self, key), "train", key)
+        _backend(self, "train")
         _non_negative_int(self.seed, "train", "seed")
         if self.warmup is not None:
             _non_negative_int(self.warmup, "train", "warmup")
         _numbers({"lr": self.lr}, "train")
         if not self.lr > 0:
             raise ScenarioError(f"must be positive, got {_show(self.lr)}", table="train", key="lr")
+
+    @property
+    def pool(self) -> Backend:
+        """Where the rollouts and scoring runs go (sjrl.pool)."""
+        return Backend(self.backend, self.ray_address if self.backend == "ray" else None)
 
 
 @dataclass(frozen=True)
@@ -769,6 +803,8 @@ FLAG_KEYS: dict[str, tuple[str, str]] = {
     "steps": ("run", "steps"),
     "seeds": ("run", "seeds"),
     "jobs": ("run", "jobs"),
+    "backend": ("run", "backend"),
+    "ray_address": ("run", "ray_address"),
     "window": ("run", "window"),
     "warmup": ("run", "warmup"),
     "stop_on_gridlock": ("run", "stop_on_gridlock"),

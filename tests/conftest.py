@@ -141,6 +141,9 @@ def assert_one_line_error(code: int, err: str, *fragments: str) -> None:
 
 
 # A tiny grid scenario (three seeds, seconds) and a tiny physical one, for command tests.
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+"""The first bytes of every PNG file."""
+
 TINY = """\
 [map]
 generator = "random:10x10,0.1,seed=1"

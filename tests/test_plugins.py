@@ -177,7 +177,7 @@ def test_a_scenario_reports_a_broken_plugin_at_planner_name():
                        r'model r2 or rotation, got model "standard"$'):  # fmt: skip
         scenario(GREEDY, model="standard")
     with pytest.raises(ScenarioError, match=r"^\[planner\] name: must be one of causal_pibt, "
-                       r".*, cmaes or a plug-in package.module:Class, got \"astar\"$"):  # fmt: skip
+                       r".* or a plug-in package.module:Class, got \"astar\"$"):  # fmt: skip
         scenario("astar")
 
 
@@ -288,7 +288,7 @@ def test_a_plugin_runs_under_physics_and_in_compare():
     base = scenario(GREEDY, steps=12)
     base = dataclasses.replace(base, run=dataclasses.replace(base.run, seeds=(0,)))
     pairs = (compare.parse_pair(f"rotation:{GREEDY}"),)
-    assert pairs == (("rotation", GREEDY),)
+    assert pairs == (compare.Pair("rotation", GREEDY),)
     sweep = compare.variants(base, pairs, ("adg",), ("none",))
     document = compare.run_compare(base, sweep)
     (variant,) = document["variants"]
@@ -343,8 +343,11 @@ def fake_entry_points(monkeypatch, **points: str) -> None:
     eps = [importlib.metadata.EntryPoint(name, value, "sjrl.planners")
            for name, value in points.items()]  # fmt: skip
 
+    real = importlib.metadata.entry_points
+
     def entry_points(**selection):
-        assert selection == {"group": "sjrl.planners"}
+        if selection != {"group": "sjrl.planners"}:
+            return real(**selection)  # another library's lookup (numba's, at its first compile)
         return eps
 
     monkeypatch.setattr(importlib.metadata, "entry_points", entry_points)
@@ -365,7 +368,7 @@ def test_an_entry_point_names_a_plugin(capsys, monkeypatch, tmp_path):
     world, table, w = standard_world()
     assert isinstance(make_planner("pibt", world, table, w), PIBT)
     code, _, err = run_cli(capsys, "run", "--map", "empty:5x5", "--planner", "astar")
-    assert_one_line_error(code, err, "must be one of causal_pibt,", "cmaes, greedy or a plug-in")
+    assert_one_line_error(code, err, "must be one of causal_pibt,", ", greedy or a plug-in")
 
 
 def test_the_documented_command_runs_from_the_repository_root():

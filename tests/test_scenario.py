@@ -319,8 +319,8 @@ def test_table_written_as_a_value(tmp_path: Path) -> None:
 def test_unknown_key(tmp_path: Path) -> None:
     path = write(tmp_path, '[map]\ngenerator = "warehouse"\n[agents]\ncount = 1\n[run]\nx = 1\n')
     assert error_of(path) == (
-        f"{path}: unknown key 'x' in [run] (valid: steps, seeds, jobs, window, warmup, "
-        "stop_on_gridlock)"
+        f"{path}: unknown key 'x' in [run] (valid: steps, seeds, jobs, backend, ray_address, "
+        "window, warmup, stop_on_gridlock)"
     )
 
 

@@ -246,6 +246,19 @@ def action_mask(world: World) -> np.ndarray:
     return mask
 
 
+def pad_neighbours(index: list[np.ndarray], valid: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+    """Neighbour lists (:func:`neighbours`) of several timesteps padded to one K (padding:
+    the agent itself, invalid): ``[B, N, K]`` each, for a batch of timesteps."""
+    k = max(1, max(i.shape[1] for i in index))
+    n = index[0].shape[0]
+    out_i = np.tile(np.arange(n)[None, :, None], (len(index), 1, k))
+    out_v = np.zeros((len(index), n, k), bool)
+    for t, (i, ok) in enumerate(zip(index, valid, strict=True)):
+        out_i[t, :, : i.shape[1]] = i
+        out_v[t, :, : i.shape[1]] = ok
+    return out_i, out_v
+
+
 def neighbours(world: World, radius: int) -> tuple[np.ndarray, np.ndarray]:
     """Other agents in each agent's square window of half-width ``radius`` (Chebyshev).
 

@@ -13,6 +13,8 @@ decision-point GAE, then a PPO update (lr, clip 0.2, GAE lambda 0.95, gamma 0.99
 grad norm 1, target KL 0.02).
 The guidance graph stays uniform (the warm-up setting of the seed paper). With
 ``[train] shield = "nvcs" | "nacs"`` a naive shield takes Causal PIBT's place (ablation).
+With ``[train] backend = "ray"`` the rollouts and scoring runs of ``workers`` are Ray
+tasks instead of processes (sjrl.pool).
 """
 
 from __future__ import annotations
@@ -34,9 +36,10 @@ from sjrl.grid import Map, load_map
 from sjrl.guidance import CostRows, HeuristicTable, resolve
 from sjrl.kinematics import get_model
 from sjrl.learn import checkpoint as ckpt
+from sjrl.learn import imitation
 from sjrl.learn.cmaes import evaluate_guidance, optimise_guidance
 from sjrl.learn.networks import GuidanceNet, as_tensors, valid_edges
-from sjrl.learn.obs import OBS_LAYOUT, neighbours
+from sjrl.learn.obs import OBS_LAYOUT, neighbours, pad_neighbours
 from sjrl.learn.policy import AgentPolicy, policy_class
 from sjrl.learn.ppo import (
     GUIDANCE_PPO,
@@ -181,17 +184,6 @@ def _seeded_rollout(map_, model, agents, steps, policy, w, shield, reward, seed)
     return rollout(map_, model, agents, steps, seed, policy, w, gen, shield, reward)
 
 
-def _pad_neighbours(index: list[np.ndarray], valid: list[np.ndarray]) -> tuple[np.ndarray, ...]:
-    k = max(1, max(i.shape[1] for i in index))
-    n = index[0].shape[0]
-    out_i = np.tile(np.arange(n)[None, :, None], (len(index), 1, k))
-    out_v = np.zeros((len(index), n, k), bool)
-    for t, (i, ok) in enumerate(zip(index, valid, strict=True)):
-        out_i[t, :, : i.shape[1]] = i
-        out_v[t, :, : i.shape[1]] = ok
-    return out_i, out_v
-
-
 def agent_update(policy: AgentPolicy, optimizer, rolls: list[Rollout], config: PPOConfig, gen):
     """PPO on the rollouts (each with its own advantages, then stacked along time);
     minibatches are rows (agent-timesteps), forward by timestep."""
@@ -203,7 +195,7 @@ def agent_update(policy: AgentPolicy, optimizer, rolls: list[Rollout], config: P
 
     actions = stack("actions")
     steps, n = actions.shape
-    nbr_i, nbr_v = _pad_neighbours(
+    nbr_i, nbr_v = pad_neighbours(
         [i for r in rolls for i in r.nbr_index], [v for r in rolls for v in r.nbr_valid]
     )
     obs = torch.from_numpy(stack("obs"))
@@ -270,6 +262,8 @@ def train(scenario: Scenario, out: Path, iterations: int | None = None, resume: 
         return _train_serl(scenario, map_, out, iterations, resume, progress)
     if spec.method == "sjrl":
         return _train_sjrl(scenario, map_, out, iterations, resume, progress)
+    if spec.method == "sillm":
+        return _train_sillm(scenario, map_, out, iterations, resume, progress)
     return _train_sarl(scenario, map_, out, iterations, resume, progress)
 
 
@@ -300,7 +294,7 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
                        optimizer=optimizer)  # fmt: skip
     start_it, rows = state.restore() if resume else (0, [])
     log = TrainLog(out, iterations, progress, rows)
-    with worker_map(spec.workers) as map_fn:
+    with worker_map(spec.workers, spec.pool) as map_fn:
         for it in range(start_it, iterations):
             rolls, seconds = collect(map_, model, agents, steps, _rollout_seeds(spec, it), policy,
                                      w, gen, spec.shield, spec.reward, map_fn)  # fmt: skip
@@ -324,6 +318,39 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     })  # fmt: skip
     ckpt.save(out, ckpt.Checkpoint(meta, policy.actor.state_dict(), policy.critic.state_dict()))
     return {"method": "sarl", "out": str(out), "log": log.rows}
+
+
+def _train_sillm(scenario, map_, out, iterations, resume, progress) -> dict[str, Any]:
+    """SILLM-style imitation of PIBT for the standard model (sjrl.learn.imitation): DAgger,
+    iteration 1 on expert rollouts, later ones on the learner's, each followed by
+    cross-entropy on all the states gathered. The state file keeps them for --resume."""
+    spec = scenario.train
+    w = imitation.check_scenario(scenario, map_)
+    heuristic = HeuristicTable(map_, w, rotations=False)
+    policy = AgentPolicy(map_)
+    policy.actor.eval()
+    optimizer = torch.optim.Adam(policy.actor.parameters(), lr=spec.lr)
+    gen = torch.Generator().manual_seed(spec.seed)
+    state = TrainState(out, "sillm", gen, actor=policy.actor, optimizer=optimizer)
+    saved = state.load() if resume else None
+    start_it, rows = state.restore() if saved else (0, [])
+    data = imitation.Demonstrations(**saved["data"]) if saved else imitation.Demonstrations()
+    log = TrainLog(out, iterations, progress, rows)
+    for it in range(start_it, iterations):
+        row = imitation.iteration(map_, scenario.agents.count, spec.rollout_steps,
+                                  _rollout_seeds(spec, it), policy, optimizer, data, w,
+                                  heuristic, gen, learner_acts=it > 0)  # fmt: skip
+        log.add({"iteration": it + 1, **row})
+        state.save(it + 1, log.rows, data=data.state())
+    log.close()
+    seeds = [s for it in range(iterations) for s in _rollout_seeds(spec, it)]
+    meta = _meta(scenario, map_, "sillm", {
+        "actor_config": policy.actor.config, "iterations": iterations, "training_seeds": seeds,
+        "final": log.rows[-1], **imitation.meta(scenario, data),
+    })  # fmt: skip
+    # The graph travels with the policy: its heuristic features were computed under it.
+    ckpt.save(out, ckpt.Checkpoint(meta, policy.actor.state_dict(), guidance=w))
+    return {"method": "sillm", "out": str(out), "log": log.rows}
 
 
 def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, Any]:
@@ -362,7 +389,7 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     )
     start_it, rows = state.restore() if resume else (0, [])
     log = TrainLog(out, iterations, progress, rows)
-    with worker_map(spec.workers) as map_fn:
+    with worker_map(spec.workers, spec.pool) as map_fn:
         for it in range(start_it, iterations):
             t0 = time.perf_counter()
             w = uniform_w
@@ -420,7 +447,7 @@ def _train_cmaes(scenario, map_, out, iterations, resume, progress) -> dict[str,
     def save(run: dict[str, Any]) -> None:
         state.save(run["history"][-1]["iteration"], run["history"], run=run)
 
-    with worker_map(spec.workers) as map_fn:
+    with worker_map(spec.workers, spec.pool) as map_fn:
         best, history = optimise_guidance(
             map_, evaluate, iterations, popsize=spec.popsize, seed=spec.seed, x0=x0,
             progress=lambda entry: log.add(entry, "best"), map_fn=map_fn,
@@ -509,7 +536,7 @@ def _train_serl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     state = TrainState(out, "serl", gen, guidance=net, optimizer=optimizer)
     start_it, rows = state.restore() if resume else (0, [])
     log = TrainLog(out, iterations, progress, rows)
-    with worker_map(spec.workers) as map_fn:
+    with worker_map(spec.workers, spec.pool) as map_fn:
         for it in range(start_it, iterations):
             t0 = time.perf_counter()
             samples = [

@@ -16,6 +16,9 @@ from sjrl.planners.shields import NACS, NVCS
 from sjrl.registry import LEARNED_PLANNERS
 
 PLANNER_CLASSES: dict[str, type[Planner]] = {p.name: p for p in (CausalPIBT, NVCS, NACS, PIBT)}
+# The search a learned planner runs its agent policy in, where it is not Causal PIBT:
+# sillm is CS-PIBT, PIBT trying the policy's proposal first (sjrl.learn.imitation).
+LEARNED_SEARCH = {"sillm": "pibt"}
 
 
 def make_planner(
@@ -32,7 +35,8 @@ def make_planner(
 
     The learned planners (sarl, serl, sjrl, cmaes) are Causal PIBT with a trained agent
     ``policy`` (e.g. sjrl.learn.policy.AgentPolicy, or None) and a trained ``guidance``
-    graph; nvcs and nacs with a ``policy`` take its proposals (the shield ablation).
+    graph, sillm is PIBT with one (standard model); nvcs and nacs with a ``policy`` take
+    its proposals (the shield ablation).
     ``online`` adapts the guidance graph to congestion as the run goes (planners.online);
     ``restart_after`` > 0 has agents stuck on a vertex that long try their candidates in
     random order (Planner._restart_noise). A plug-in (``package.module:Class`` or an entry
@@ -46,7 +50,7 @@ def make_planner(
                 f"plug-in planner {name} takes no agent policy, online guidance or restarts"
             )
         return make_plugin(name, world, heuristic, guidance, seed)
-    kind = "causal_pibt" if name in LEARNED_PLANNERS else name
+    kind = LEARNED_SEARCH.get(name, "causal_pibt") if name in LEARNED_PLANNERS else name
     try:
         cls = PLANNER_CLASSES[kind]
     except KeyError:

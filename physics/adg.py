@@ -35,6 +35,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 
 MOVE, ROTATE = 0, 1
 KIND_NAMES = ("move", "rotate")
@@ -42,11 +43,15 @@ _INITIAL_CAPACITY = 1024
 
 
 def _field(name: str) -> property:
-    """A read-only view of the first ``num_nodes`` entries of one node field."""
+    """A read-only view of the first ``num_nodes`` entries of one node field (made once per
+    ``add_timestep``: the executors read node fields at every event)."""
 
     def get(self: ADG) -> np.ndarray:
-        view = getattr(self, "_" + name)[: self._n].view()
-        view.flags.writeable = False
+        view = self._views.get(name)
+        if view is None:
+            view = getattr(self, "_" + name)[: self._n].view()
+            view.flags.writeable = False
+            self._views[name] = view
         return view
 
     return property(get, doc=f"[num_nodes] node field {name!r} (read-only view)")
@@ -102,13 +107,17 @@ class ADG:
         self._pos = start.copy()
         self._ori: np.ndarray | None = None
         self._n = 0
+        self._views: dict[str, np.ndarray] = {}
         self._alloc(_INITIAL_CAPACITY)
         self._head = np.full(num_agents, -1, np.int64)  # first unfinished node per agent
+        self._heads = self._head.view()
+        self._heads.flags.writeable = False
         self._tail = np.full(num_agents, -1, np.int64)  # last node per agent
         self._pending = np.zeros(num_agents, np.int64)
         # The most recent node that left each vertex; grows with the largest vertex seen.
         self._last_leave = np.full(int(start.max()) + 1, -1, np.int64)
         self._groups: list[np.ndarray] = []
+        self.dropped = 0  # nodes dropped by compact() so far
 
     # Storage ---------------------------------------------------------------------------
     _FIELDS = (
@@ -118,6 +127,8 @@ class ADG:
         ("succ1", np.int64, -1), ("group", np.int64, -1), ("started", np.bool_, False),
         ("finished", np.bool_, False),
     )  # fmt: skip
+
+    _FILL = {name: fill for name, _, fill in _FIELDS}
 
     def _alloc(self, capacity: int) -> None:
         for name, dtype, fill in self._FIELDS:
@@ -159,6 +170,46 @@ class ADG:
         """The node's type-1 predecessor (if any) followed by its type-2 predecessor."""
         return [int(p) for p in (self._pred1[node], self._pred2[node]) if p >= 0]
 
+    # Compaction ------------------------------------------------------------------------
+    def compact(self, keep_from: int | None = None) -> int:
+        """Drop the finished nodes that nothing needs any more and renumber the others;
+        returns the shift: node ``k`` is now node ``k - shift`` (0: nothing dropped).
+
+        A lifelong run adds nodes for ever; compacting from time to time keeps the graph
+        as large as the unfinished part of the plan. The cut is the first node that is
+        unfinished, belongs to a rotation cycle with an unfinished member, or is at least
+        ``keep_from`` (the caller's oldest node id that it still holds: it must subtract
+        the shift from every id it holds). Every node before the cut is finished, so links
+        to them become -1 (a finished predecessor and none are the same to ``ready``);
+        a group whose members are all dropped keeps no members. Node views made before
+        are stale.
+        """
+        n = self._n
+        cut = n if keep_from is None else min(int(keep_from), n)
+        heads = self._head[self._head >= 0]
+        if heads.size:
+            cut = min(cut, int(heads.min()))
+        for members in self._groups:
+            if members.size and members[-1] >= cut and not self._finished[members].all():
+                cut = min(cut, int(members[0]))
+        if cut <= 0:
+            return 0
+        live = n - cut
+        for name, _, _ in self._FIELDS:
+            field = getattr(self, "_" + name)
+            field[:live] = field[cut:n]
+            field[live:n] = self._FILL[name]
+        for links in (self._pred1, self._pred2, self._succ1):
+            view = links[:live]
+            view[:] = np.where(view >= cut, view - cut, -1)
+        for ids in (self._head, self._tail, self._last_leave):
+            ids[:] = np.where(ids >= cut, ids - cut, -1)
+        self._groups = [members[members >= cut] - cut for members in self._groups]
+        self._n = live
+        self._views.clear()
+        self.dropped += cut
+        return cut
+
     # Building --------------------------------------------------------------------------
     def add_timestep(
         self,
@@ -190,6 +241,7 @@ class ADG:
         mv = ids[moved[acting]]
         p2 = self._link_type2(mv, acting[moved[acting]], v0, v1)
         self._n = first + acting.size
+        self._views.clear()
         self._find_cycles(mv, p2, first, t)
 
         self._pos = v1.copy()
@@ -395,18 +447,34 @@ class ADG:
         return (p < 0 or bool(self._finished[p])) and self._after_group_done(node)
 
     def ready_mask(self) -> np.ndarray:
-        """[N] bool: ``ready(agent)`` for every agent, vectorised."""
-        h = self._head
-        has = h >= 0
-        hh = np.where(has, h, 0)
-        p = self._pred2[hh]
-        ok = has & ~self._started[hh] & ((p < 0) | self._finished[np.maximum(p, 0)])
-        q = self._pred1[hh]
-        after_group = (q >= 0) & (self._group[np.maximum(q, 0)] >= 0)
-        grouped = ok & ((self._group[hh] >= 0) | after_group)
-        for a in np.flatnonzero(grouped):  # rotation cycles are rare: check them one by one
-            ok[a] = self.ready(int(a))
+        """[N] bool: ``ready(agent)`` for every agent, in one compiled pass."""
+        ok = np.zeros(self.num_agents, dtype=np.bool_)
+        ok[self.ready_agents()] = True
         return ok
+
+    def ready_agents(self, among: np.ndarray | None = None) -> np.ndarray:
+        """The agents (ascending) for which ``ready(agent)`` holds, of those where the bool
+        mask ``among [N]`` is set (all without it): the executors ask at every tick."""
+        if among is None:
+            among = np.ones(self.num_agents, dtype=np.bool_)
+        agents, grouped = _ready_alone(among, self._head, self._started, self._finished,
+                                       self._pred1, self._pred2, self._group)  # fmt: skip
+        if grouped:  # rotation cycles are rare: check them one by one
+            keep = [a for a in agents.tolist() if not self._grouped(a) or self.ready(a)]
+            agents = np.array(keep, dtype=np.int64)
+        return agents
+
+    def _grouped(self, agent: int) -> bool:
+        """The agent's next node belongs to a rotation cycle or follows one."""
+        h = self._head[agent]
+        q = self._pred1[h]
+        return bool(self._group[h] >= 0 or (q >= 0 and self._group[q] >= 0))
+
+    @property
+    def heads(self) -> np.ndarray:
+        """[N] first unfinished node per agent, -1 where none (a read-only view; what
+        ``next_nodes()`` copies)."""
+        return self._heads
 
     def _group_launchable(self, g: int) -> bool:
         return all(self._started[m] or self._may_start_alone(int(m)) for m in self._groups[g])
@@ -446,6 +514,14 @@ class ADG:
                 f"ADG.start: node {node} ({self.describe(node)}) is not ready: waits for {waits}"
             )
         self._started[node] = True
+
+    def start_ready(self, among: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Start the next node of every agent of the bool mask ``among [N]`` that is ready:
+        the agents (ascending) and their nodes, now started (the executors' dispatch)."""
+        agents = self.ready_agents(among)
+        nodes = self._head[agents]
+        self._started[nodes] = True
+        return agents, nodes
 
     def finish(self, node: int) -> None:
         """Mark a started node finished; RuntimeError if not started or out of order."""
@@ -519,6 +595,10 @@ class ADG:
         h = self._head
         return np.where(h >= 0, self._timestep[np.maximum(h, 0)], self.horizon)
 
+    def min_done_timestep(self) -> int:
+        """``done_timesteps().min()``, without the arrays (the lead test of every tick)."""
+        return int(_min_done(self._head, self._timestep, self.horizon))
+
     def pending(self, agent: int) -> int:
         """Number of the agent's unfinished nodes."""
         return int(self._pending[agent])
@@ -578,3 +658,32 @@ class ADG:
     def _check_node(self, node: int) -> None:
         if not 0 <= node < self._n:
             raise IndexError(f"ADG: no node {node} (num_nodes={self._n})")
+
+
+@njit(cache=True)
+def _ready_alone(among, head, started, finished, pred1, pred2, group) -> tuple[np.ndarray, bool]:
+    """The agents a of ``among`` whose next node exists, is not started and whose type-2
+    predecessor has finished; and whether some such node belongs to a rotation cycle or
+    follows one (then the group conditions of ``ADG.ready`` still apply)."""
+    agents = np.empty(head.size, dtype=np.int64)
+    k = 0
+    grouped = False
+    for a in range(head.size):
+        h = head[a]
+        if not among[a] or h < 0 or started[h]:
+            continue
+        p = pred2[h]
+        if p < 0 or finished[p]:
+            agents[k] = a
+            k += 1
+            q = pred1[h]
+            grouped |= group[h] >= 0 or (q >= 0 and group[q] >= 0)
+    return agents[:k], grouped
+
+
+@njit(cache=True)
+def _min_done(head, timestep, horizon) -> int:
+    smallest = horizon
+    for a in range(head.size):
+        smallest = min(smallest, horizon if head[a] < 0 else timestep[head[a]])
+    return smallest

@@ -63,6 +63,11 @@ class Disturbances:
         self._stop_length = np.concatenate([self._stop_length, lengths], 1)
 
     @property
+    def has_stops(self) -> bool:
+        """Whether random stops are on (else :meth:`stopped` is all False)."""
+        return self.params.stop_rate > 0
+
+    @property
     def stops_started(self) -> np.ndarray:
         return self._next.copy()
 
@@ -70,6 +75,8 @@ class Disturbances:
         """Seconds each of ``robots`` (indices) waits before the action it starts now."""
         robots = np.asarray(robots, dtype=np.int64)
         p = self.params
+        if p.delay_prob == 0:  # nothing to draw (the stream serves delays only)
+            return np.zeros(robots.shape)
         hit = self._delay_rng.random(robots.shape) < p.delay_prob
         length = self._delay_rng.uniform(p.delay_min, p.delay_max, robots.shape)
         return np.where(hit, length, 0.0)

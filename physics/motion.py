@@ -7,6 +7,12 @@ identical primitives recur millions of times in a lifelong run. :class:`Primitiv
 one primitive per robot in arrays of shape ``[N]`` and evaluates all references in one
 numpy pass; :class:`Tracker` turns reference and measured pose into wheel speeds
 (Kanayama-style feed-forward plus feedback); :func:`reached` is the completion test.
+
+The per-robot arithmetic of references, tracking and completion lives in compiled kernels
+(numba) that loop over the robots once per control tick: :meth:`Primitives.reference`,
+:meth:`Tracker.wheel_speeds` and :func:`track` (both at once, what the executor calls)
+use the same scalar functions, which repeat numpy's operations in numpy's order, so every
+way gives the same bits.
 """
 
 from __future__ import annotations
@@ -18,9 +24,10 @@ from enum import IntEnum
 
 import numpy as np
 import ruckig
+from numba import njit
 
 from sjrl.physics.params import RobotParams
-from sjrl.physics.robot import Poses, WheelSpeeds, wrap_angle
+from sjrl.physics.robot import Poses, WheelSpeeds, clip, wrap, wrap_angle
 
 PROFILE_SAMPLE_DT = 0.002
 """Largest spacing (s) of profile samples; linear interpolation between them is exact to
@@ -42,6 +49,11 @@ class Kind(IntEnum):
 
 
 IDLE, FORWARD, ROTATE = Kind.IDLE, Kind.FORWARD, Kind.ROTATE
+_IDLE, _FORWARD, _ROTATE = int(IDLE), int(FORWARD), int(ROTATE)  # plain ints compare faster
+
+
+def _is_scalar(x) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) or np.ndim(x) == 0
 
 
 # Profiles ------------------------------------------------------------------------------
@@ -267,7 +279,7 @@ class Primitives:
         primitive at its predecessor's :meth:`end_time`, not at the current clock, so that
         the reference stays continuous.
         """
-        if np.ndim(robots) == 0 and np.ndim(kind) == 0 and np.ndim(amount) == 0:
+        if _is_scalar(robots) and _is_scalar(kind) and _is_scalar(amount):
             self._start_one(int(robots), int(kind), start_pose, float(amount), t, v0, v1)
             return
         robots = np.atleast_1d(np.asarray(robots, dtype=np.int64))
@@ -281,7 +293,9 @@ class Primitives:
         keys[kind != FORWARD, 2:] = 0.0
         keys[kind == IDLE, 1] = 0.0
         unique, inverse = np.unique(keys, axis=0, return_inverse=True)
-        rows = np.array([self._row(int(k), a, b, c) for k, a, b, c in unique], dtype=np.int64)
+        # Python floats, as the one-robot path passes them: the same memo keys either way.
+        rows = np.array([self._row(int(k), float(a), float(b), float(c))
+                         for k, a, b, c in unique], dtype=np.int64)  # fmt: skip
         self.kind[robots] = kind
         self.start_pose[robots] = start_pose
         self.start_time[robots] = np.broadcast_to(np.asarray(t, dtype=np.float64), (m,))
@@ -295,23 +309,26 @@ class Primitives:
         self.target_pose[robots] = target
 
     def _start_one(self, robot, kind, start_pose, amount, t, v0, v1) -> None:
-        """``start`` for one robot: the executor's common case, without array set-up."""
-        if kind != FORWARD:
+        """``start`` for one robot: the executor's common case, in scalar arithmetic (the
+        same operations as numpy's, so the same bits)."""
+        if kind != _FORWARD:
             v0 = v1 = 0.0
-        if kind == IDLE:
+        if kind == _IDLE:
             amount = 0.0
-        pose = np.asarray(start_pose, dtype=np.float64).reshape(3)
+        if isinstance(start_pose, tuple):
+            x, y, yaw = start_pose
+        else:
+            x, y, yaw = np.asarray(start_pose, dtype=np.float64).reshape(3).tolist()
         self.kind[robot] = kind
-        self.start_pose[robot] = pose
-        self.start_time[robot] = float(t)
+        self.start_pose[robot] = (x, y, yaw)
+        self.start_time[robot] = t
         self.profile[robot] = self._row(kind, amount, float(v0), float(v1))
-        target = pose.copy()
-        if kind == FORWARD:
-            target[0] += amount * math.cos(pose[2])
-            target[1] += amount * math.sin(pose[2])
-        elif kind == ROTATE:
-            target[2] = float(wrap_angle(pose[2] + amount))
-        self.target_pose[robot] = target
+        if kind == _FORWARD:
+            x += amount * math.cos(yaw)
+            y += amount * math.sin(yaw)
+        elif kind == _ROTATE:
+            yaw = math.pi - (math.pi - (yaw + amount)) % (2 * math.pi)  # wrap_angle
+        self.target_pose[robot] = (x, y, yaw)
 
     def hold(self, robots: np.ndarray | int, pose: Poses, t: np.ndarray | float = 0.0) -> None:
         """Make ``robots`` IDLE, holding ``pose`` ``[M, 3]``."""
@@ -334,25 +351,82 @@ class Primitives:
 
         After its profile has run out a robot holds its target at zero speed.
         """
-        t = np.asarray(t, dtype=np.float64)
-        p = self.profile
-        tau = np.clip(t - self.start_time, 0.0, self._dur[p])
-        k = tau / self._dt[p]
-        i0 = np.minimum(k.astype(np.int64), self._pos.shape[1] - 2)
-        f = k - i0
-        s = self._pos[p, i0] + f * (self._pos[p, i0 + 1] - self._pos[p, i0])
-        v = self._vel[p, i0] + f * (self._vel[p, i0 + 1] - self._vel[p, i0])
-        finished = t - self.start_time >= self._dur[p] - 1e-12
-        v = np.where(finished, 0.0, v)
-        fwd = self.kind == FORWARD
-        rot = self.kind == ROTATE
-        yaw0 = self.start_pose[:, 2]
-        along = np.where(fwd, s, 0.0)
-        ref = np.empty_like(self.start_pose)
-        ref[:, 0] = self.start_pose[:, 0] + along * np.cos(yaw0)
-        ref[:, 1] = self.start_pose[:, 1] + along * np.sin(yaw0)
-        ref[:, 2] = wrap_angle(yaw0 + np.where(rot, s, 0.0))
-        return ref, np.where(fwd, v, 0.0), np.where(rot, v, 0.0), finished
+        clocks = np.broadcast_to(np.asarray(t, dtype=np.float64), (self.num_robots,))
+        n = self.num_robots
+        ref, ref_v, ref_w = np.empty((n, 3)), np.empty(n), np.empty(n)
+        finished = np.empty(n, dtype=np.bool_)
+        _references(clocks, *self.arrays(), ref, ref_v, ref_w, finished)
+        return ref, ref_v, ref_w, finished
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """The state and the bank as the kernels take them: ``kind``, ``start_pose``,
+        ``start_time``, ``profile`` and the bank's positions, speeds, sample spacings and
+        durations."""
+        return (self.kind, self.start_pose, self.start_time, self.profile, self._pos,
+                self._vel, self._dt, self._dur)  # fmt: skip
+
+    def completed(self, t: np.ndarray, pose: Poses, among: np.ndarray) -> np.ndarray:
+        """``[N]`` bool: robots of ``among`` whose profile has run out by their clock
+        ``t [N]`` (within 1e-9 s) and that have :func:`reached` their target."""
+        done = np.empty(self.num_robots, dtype=np.bool_)
+        p = self.params
+        _completed(np.asarray(t, dtype=np.float64), np.ascontiguousarray(pose), among,
+                   self.start_time, self.profile, self._dur, self.target_pose, p.pos_tol,
+                   p.yaw_tol, done)  # fmt: skip
+        return done
+
+
+@njit(cache=True)
+def _reference(
+    i: int, t: float, kind: np.ndarray, start_pose: np.ndarray, start_time: np.ndarray,
+    profile: np.ndarray, bank_pos: np.ndarray, bank_vel: np.ndarray, bank_dt: np.ndarray,
+    bank_dur: np.ndarray,
+) -> tuple[float, float, float, float, float, bool]:  # fmt: skip
+    """Robot i's reference at its clock t: x, y, yaw, v, w and whether the profile has run
+    out (then it holds its target at zero speed)."""
+    p = profile[i]
+    elapsed = t - start_time[i]
+    duration = bank_dur[p]
+    k = clip(elapsed, 0.0, duration) / bank_dt[p]
+    i0 = min(np.int64(k), bank_pos.shape[1] - 2)
+    f = k - i0
+    s = bank_pos[p, i0] + f * (bank_pos[p, i0 + 1] - bank_pos[p, i0])
+    v = bank_vel[p, i0] + f * (bank_vel[p, i0 + 1] - bank_vel[p, i0])
+    finished = elapsed >= duration - 1e-12
+    if finished:
+        v = 0.0
+    forward, rotate = kind[i] == FORWARD, kind[i] == ROTATE
+    yaw0 = start_pose[i, 2]
+    along = s if forward else 0.0
+    x = start_pose[i, 0] + along * np.cos(yaw0)
+    y = start_pose[i, 1] + along * np.sin(yaw0)
+    yaw = wrap(yaw0 + (s if rotate else 0.0))
+    return x, y, yaw, v if forward else 0.0, v if rotate else 0.0, finished
+
+
+@njit(cache=True)
+def _references(
+    t, kind, start_pose, start_time, profile, bank_pos, bank_vel, bank_dt, bank_dur, ref,
+    ref_v, ref_w, finished,
+) -> None:  # fmt: skip
+    for i in range(kind.size):
+        x, y, yaw, v, w, fin = _reference(i, t[i], kind, start_pose, start_time, profile,
+                                          bank_pos, bank_vel, bank_dt, bank_dur)  # fmt: skip
+        ref[i, 0], ref[i, 1], ref[i, 2] = x, y, yaw
+        ref_v[i], ref_w[i], finished[i] = v, w, fin
+
+
+@njit(cache=True)
+def _completed(
+    t, pose, among, start_time, profile, bank_dur, target, pos_tol, yaw_tol, done
+) -> None:  # fmt: skip
+    for i in range(among.size):
+        done[i] = (
+            among[i]
+            and t[i] - start_time[i] >= bank_dur[profile[i]] - 1e-9
+            and _reached(pose[i, 0], pose[i, 1], pose[i, 2], target[i, 0], target[i, 1],
+                         target[i, 2], pos_tol, yaw_tol)
+        )  # fmt: skip
 
 
 # Tracking ------------------------------------------------------------------------------
@@ -399,29 +473,134 @@ class Tracker:
         self, pose: Poses, ref_pose: Poses, ref_v: np.ndarray, ref_w: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """Body speeds ``v [N]`` (m/s) and ``w [N]`` (rad/s) before the wheel limit."""
-        g = self.gains
-        yaw = pose[:, 2]
-        c, s = np.cos(yaw), np.sin(yaw)
-        dx = ref_pose[:, 0] - pose[:, 0]
-        dy = ref_pose[:, 1] - pose[:, 1]
-        e_x = c * dx + s * dy
-        e_y = -s * dx + c * dy
-        e_th = wrap_angle(ref_pose[:, 2] - yaw)
-        v = ref_v * np.cos(e_th) + g.k_x * e_x
-        w = ref_w + g.k_y * ref_v * e_y + g.k_theta * np.sin(e_th)
+        n = pose.shape[0]
+        v, w = np.empty(n), np.empty(n)
+        _commands(*_as_float(pose, ref_pose, ref_v, ref_w), *self.gain_values(), v, w)
         return v, w
 
     def wheel_speeds(
         self, pose: Poses, ref_pose: Poses, ref_v: np.ndarray, ref_w: np.ndarray
     ) -> WheelSpeeds:
         """``[N, 2]`` wheel speeds (left, right; rad/s) within the wheel limit."""
-        v, w = self.commands(pose, ref_pose, ref_v, ref_w)
+        wheels = np.empty((pose.shape[0], 2))
+        _wheel_speeds(*_as_float(pose, ref_pose, ref_v, ref_w), *self.gain_values(),
+                      *self.wheel_values(), wheels)  # fmt: skip
+        return wheels
+
+    def gain_values(self) -> tuple[float, float, float]:
+        g = self.gains
+        return g.k_x, g.k_y, g.k_theta
+
+    def wheel_values(self) -> tuple[float, float, float]:
+        """Half the track, the wheel radius and the wheel limit, as the kernels take them."""
         p = self.params
-        half = w * (p.track / 2)
-        wheels = np.stack([v - half, v + half], axis=1) / p.wheel_radius
-        peak = np.abs(wheels).max(axis=1)
-        scale = np.where(peak > p.wheel_limit, p.wheel_limit / np.maximum(peak, 1e-12), 1.0)
-        return wheels * scale[:, None]
+        return p.track / 2, p.wheel_radius, p.wheel_limit
+
+
+def track(
+    prims: Primitives,
+    tracker: Tracker,
+    clocks: np.ndarray,
+    rate: np.ndarray,
+    pose: Poses,
+    advance: float = 0.0,
+    errors: np.ndarray | None = None,
+    last_ref: np.ndarray | None = None,
+) -> WheelSpeeds:
+    """``[N, 2]`` wheel speeds that track every robot's reference at its clock: what
+    ``tracker.wheel_speeds(pose, ref, rate * ref_v, rate * ref_w)`` gives for
+    ``ref, ref_v, ref_w, _ = prims.reference(clocks)``, in one pass over the robots.
+
+    ``rate [N]`` scales the reference speeds (a slow robot's profile clock); with
+    ``advance`` the clocks (a float64 array) first move on by ``rate * advance`` in place,
+    as ``clocks += rate * advance`` would. With ``errors`` (float64 [2]) and ``last_ref``
+    (``[N, 2]``, the reference positions of the previous call) the tracking error, the
+    distance from each robot to the reference it was driven to, is added up in
+    ``errors[0]`` and its largest value kept in ``errors[1]``; ``last_ref`` then holds the
+    new references.
+    """
+    wheels = np.empty((prims.num_robots, 2))
+    if errors is None or last_ref is None:
+        errors, last_ref = np.zeros(0), np.zeros((0, 2))
+    _track(clocks, np.asarray(rate, dtype=np.float64), advance, *prims.arrays(),
+           np.ascontiguousarray(pose), *tracker.gain_values(), *tracker.wheel_values(),
+           wheels, errors, last_ref)  # fmt: skip
+    return wheels
+
+
+def _as_float(*arrays) -> list[np.ndarray]:
+    return [np.ascontiguousarray(a, dtype=np.float64) for a in arrays]
+
+
+@njit(cache=True)
+def _command(
+    px, py, pyaw, rx, ry, ryaw, ref_v, ref_w, k_x, k_y, k_theta
+) -> tuple[float, float]:  # fmt: skip
+    """Tracker's law for one robot: body speeds (v, w)."""
+    c, s = np.cos(pyaw), np.sin(pyaw)
+    dx = rx - px
+    dy = ry - py
+    e_x = c * dx + s * dy
+    e_y = -s * dx + c * dy
+    e_th = wrap(ryaw - pyaw)
+    v = ref_v * np.cos(e_th) + k_x * e_x
+    w = ref_w + k_y * ref_v * e_y + k_theta * np.sin(e_th)
+    return v, w
+
+
+@njit(cache=True)
+def _to_wheels(v, w, half_track, wheel_radius, limit) -> tuple[float, float]:
+    """(v, w) as wheel speeds (left, right), both scaled down together past the limit."""
+    half = w * half_track
+    left = (v - half) / wheel_radius
+    right = (v + half) / wheel_radius
+    peak = max(abs(left), abs(right))
+    scale = limit / max(peak, 1e-12) if peak > limit else 1.0
+    return left * scale, right * scale
+
+
+@njit(cache=True)
+def _commands(pose, ref, ref_v, ref_w, k_x, k_y, k_theta, v, w) -> None:
+    for i in range(pose.shape[0]):
+        v[i], w[i] = _command(pose[i, 0], pose[i, 1], pose[i, 2], ref[i, 0], ref[i, 1],
+                              ref[i, 2], ref_v[i], ref_w[i], k_x, k_y, k_theta)  # fmt: skip
+
+
+@njit(cache=True)
+def _wheel_speeds(
+    pose, ref, ref_v, ref_w, k_x, k_y, k_theta, half_track, wheel_radius, limit, wheels
+) -> None:  # fmt: skip
+    for i in range(pose.shape[0]):
+        v, w = _command(pose[i, 0], pose[i, 1], pose[i, 2], ref[i, 0], ref[i, 1], ref[i, 2],
+                        ref_v[i], ref_w[i], k_x, k_y, k_theta)  # fmt: skip
+        wheels[i, 0], wheels[i, 1] = _to_wheels(v, w, half_track, wheel_radius, limit)
+
+
+@njit(cache=True)
+def _track(
+    t, rate, advance, kind, start_pose, start_time, profile, bank_pos, bank_vel, bank_dt,
+    bank_dur, pose, k_x, k_y, k_theta, half_track, wheel_radius, limit, wheels, errors,
+    last_ref,
+) -> None:  # fmt: skip
+    for i in range(kind.size):
+        if errors.size:
+            error = np.hypot(last_ref[i, 0] - pose[i, 0], last_ref[i, 1] - pose[i, 1])
+            errors[0] += error
+            errors[1] = max(errors[1], error)
+        if advance != 0.0:
+            t[i] = t[i] + rate[i] * advance
+        x, y, yaw, ref_v, ref_w, _ = _reference(i, t[i], kind, start_pose, start_time, profile,
+                                                bank_pos, bank_vel, bank_dt, bank_dur)  # fmt: skip
+        if errors.size:
+            last_ref[i, 0], last_ref[i, 1] = x, y
+        v, w = _command(pose[i, 0], pose[i, 1], pose[i, 2], x, y, yaw, ref_v * rate[i],
+                        ref_w * rate[i], k_x, k_y, k_theta)  # fmt: skip
+        wheels[i, 0], wheels[i, 1] = _to_wheels(v, w, half_track, wheel_radius, limit)
+
+
+@njit(cache=True)
+def _reached(px, py, pyaw, tx, ty, tyaw, pos_tol, yaw_tol) -> bool:
+    return np.hypot(tx - px, ty - py) <= pos_tol and abs(wrap(tyaw - pyaw)) <= yaw_tol
 
 
 def reached(pose: Poses, target_pose: Poses, params: RobotParams) -> np.ndarray:

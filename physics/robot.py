@@ -27,6 +27,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from sjrl.grid import Map
 from sjrl.physics.params import MUJOCO_FIDELITIES, RobotParams
@@ -53,6 +54,21 @@ WheelSpeeds = np.ndarray  # [N, 2] float64: left, right (rad/s)
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
     """Angles wrapped to (-pi, pi]."""
     return math.pi - np.mod(math.pi - np.asarray(a, dtype=np.float64), 2 * math.pi)
+
+
+@njit(cache=True)
+def wrap(a: float) -> float:
+    """:func:`wrap_angle` of one angle, for compiled kernels (the same operations, so the
+    same bits)."""
+    return math.pi - np.mod(math.pi - a, 2 * math.pi)
+
+
+@njit(cache=True)
+def clip(x: float, low: float, high: float) -> float:
+    """``np.clip`` of one value, for compiled kernels (numpy's comparisons: NaN passes,
+    a signed zero keeps its sign)."""
+    x = x if (x > low or x != x) else low
+    return x if (x < high or x != x) else high
 
 
 def grid_pose(cells_rc: np.ndarray, o: np.ndarray, cell: float = 1.0) -> Poses:
@@ -224,6 +240,9 @@ class Fleet:
         self.spec = spec
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
+        # The state arrays once (each attribute access of MjData builds a new array object).
+        self._qpos_data, self._ctrl_data = self.data.qpos, self.data.ctrl
+        self._aimed = False
         self._index(n)
         self._v_cmd = np.zeros(n)
         self._w_cmd = np.zeros(n)
@@ -301,6 +320,11 @@ class Fleet:
             wheels = ("left_wheel", "right_wheel")
             self._ctrl = np.array([[m.actuator(f"r{i}/{a}").id for a in wheels] for i in robots])
         # Every body of robot i hangs below its chassis, a child of the world.
+        self._qpos = np.ascontiguousarray(self._qpos)
+        self._ctrl = np.ascontiguousarray(self._ctrl)
+        if self.params.fidelity == "planar":  # contiguous columns for the compiled _aim
+            self._yaw_qpos = self._qpos[:, 2].copy()
+            self._ctrl_x, self._ctrl_y, self._ctrl_yaw = (self._ctrl[:, k].copy() for k in range(3))
         robot_of_root = np.full(m.nbody, -1, dtype=np.int64)
         robot_of_root[self.chassis_body] = np.arange(n)
         self.geom_robot = robot_of_root[m.body_rootid[m.geom_bodyid]]
@@ -320,14 +344,13 @@ class Fleet:
         return float(self.data.time)
 
     def poses(self) -> Poses:
-        """``[N, 3]``: x (m), y (m), yaw (rad, wrapped to (-pi, pi])."""
-        q = self.data.qpos[self._qpos]
+        """``[N, 3]``: x (m), y (m), yaw (rad, wrapped to (-pi, pi]); a new array."""
+        out = np.empty((self.num_robots, 3))
         if self.params.fidelity == "planar":
-            q[:, 2] = wrap_angle(q[:, 2])
-            return q
-        w, x, y, z = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
-        yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        return np.stack([q[:, 0], q[:, 1], wrap_angle(yaw)], axis=1)
+            _planar_poses(self._qpos_data, self._qpos, out)
+        else:
+            _free_poses(self._qpos_data, self._qpos, out)
+        return out
 
     def velocities(self) -> np.ndarray:
         """``[N, 2]``: forward speed along the heading (m/s) and yaw rate (rad/s)."""
@@ -355,24 +378,20 @@ class Fleet:
         w = np.asarray(w, dtype=np.float64)
         if w.shape != (self.num_robots, 2):
             raise ValueError(f"wheel speeds must have shape ({self.num_robots}, 2), got {w.shape}")
-        limit = self.params.wheel_limit
-        w = np.clip(w, -limit, limit)
-        if self.params.fidelity == "wheels":
-            self.data.ctrl[self._ctrl] = w
+        p = self.params
+        if p.fidelity == "wheels":
+            self.data.ctrl[self._ctrl] = np.clip(w, -p.wheel_limit, p.wheel_limit)
             return
-        r = self.params.wheel_radius
-        self._v_cmd = r * (w[:, 1] + w[:, 0]) / 2
-        self._w_cmd = r * (w[:, 1] - w[:, 0]) / self.params.track
-        self.data.ctrl[self._ctrl[:, 2]] = self._w_cmd
-        self._aim()
+        _planar_command(np.ascontiguousarray(w), p.wheel_limit, p.wheel_radius, p.track,
+                        self._v_cmd, self._w_cmd, self._ctrl_data, self._ctrl_yaw, self._qpos_data,
+                        self._yaw_qpos, self._ctrl_x, self._ctrl_y, 0.5 * p.physics_dt)  # fmt: skip
+        self._aimed = True  # the first physics step need not aim again
 
     def _aim(self) -> None:
         """Planar: point the world-frame speed servos along the heading half a step ahead
         (so that a constant wheel command drives an arc, not a chord-by-chord polygon)."""
-        yaw = self.data.qpos[self._qpos[:, 2]] + 0.5 * self.params.physics_dt * self._w_cmd
-        ctrl = self.data.ctrl
-        ctrl[self._ctrl[:, 0]] = self._v_cmd * np.cos(yaw)
-        ctrl[self._ctrl[:, 1]] = self._v_cmd * np.sin(yaw)
+        _aim(self._qpos_data, self._yaw_qpos, self._ctrl_data, self._ctrl_x, self._ctrl_y,
+             self._v_cmd, self._w_cmd, 0.5 * self.params.physics_dt)  # fmt: skip
 
     def step(self, duration: float) -> None:
         """Advance by ``duration`` seconds, an integer number of physics steps."""
@@ -387,12 +406,15 @@ class Fleet:
                 mujoco.mj_step(self.model, self.data, nstep=n)
             return
         for _ in range(n):
-            self._aim()
+            if not self._aimed:
+                self._aim()
+            self._aimed = False
             mujoco.mj_step(self.model, self.data)
 
     def reset(self) -> None:
         """Back to the start poses at rest, time 0."""
         mujoco.mj_resetData(self.model, self.data)
+        self._aimed = False
         self._v_cmd[:] = 0.0
         self._w_cmd[:] = 0.0
         mujoco.mj_forward(self.model, self.data)
@@ -407,6 +429,19 @@ class Fleet:
         touching = con.dist[:ncon] <= 0
         geom = con.geom[:ncon][touching]
         return geom[:, 0], geom[:, 1], self.geom_robot[geom]
+
+    def contact_pairs(self) -> np.ndarray:
+        """``[K, 2]`` int: the robot pairs (i < j) touching now, then one row ``(i, -1)``
+        for each robot touching an obstacle box or a wall: what
+        :meth:`SafetyMonitor.observe <sjrl.physics.safety.SafetyMonitor.observe>` takes.
+        One pass over MuJoCo's contact arrays (none at all in the usual planar step)."""
+        if self.data.ncon == 0:
+            return _NO_PAIRS
+        pairs = self.robot_contacts()
+        walls = self.obstacle_contacts()
+        if walls.size == 0:
+            return pairs
+        return np.concatenate([pairs, np.stack([walls, np.full(walls.size, -1)], axis=1)])
 
     def robot_contacts(self) -> np.ndarray:
         """``[K, 2]`` int: sorted, distinct pairs (i < j) of robots touching each other."""
@@ -435,6 +470,61 @@ class Fleet:
             if count:
                 out[mujoco.mjtWarning(k).name] = count
         return out
+
+
+_NO_PAIRS = np.zeros((0, 2), dtype=np.int64)
+_NO_PAIRS.flags.writeable = False
+
+
+# Compiled state access (one call per control tick instead of a dozen numpy passes) ------
+
+
+@njit(cache=True)
+def _planar_poses(qpos: np.ndarray, index: np.ndarray, out: np.ndarray) -> None:
+    """Poses of planar robots: slide x, slide y and hinge yaw read world values directly."""
+    for i in range(index.shape[0]):
+        out[i, 0] = qpos[index[i, 0]]
+        out[i, 1] = qpos[index[i, 1]]
+        out[i, 2] = wrap(qpos[index[i, 2]])
+
+
+@njit(cache=True)
+def _free_poses(qpos: np.ndarray, index: np.ndarray, out: np.ndarray) -> None:
+    """Poses of free-joint robots: position and the yaw of the quaternion (w, x, y, z)."""
+    for i in range(index.shape[0]):
+        w, x, y, z = qpos[index[i, 3]], qpos[index[i, 4]], qpos[index[i, 5]], qpos[index[i, 6]]
+        out[i, 0] = qpos[index[i, 0]]
+        out[i, 1] = qpos[index[i, 1]]
+        out[i, 2] = wrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+@njit(cache=True)
+def _planar_command(
+    wheels: np.ndarray, limit: float, r: float, track: float, v_cmd: np.ndarray,
+    w_cmd: np.ndarray, ctrl: np.ndarray, ctrl_yaw: np.ndarray, qpos: np.ndarray,
+    yaw_index: np.ndarray, ctrl_x: np.ndarray, ctrl_y: np.ndarray, half_dt: float,
+) -> None:  # fmt: skip
+    """Wheel speeds [N, 2], clipped to the wheel limit, as forward speed and yaw rate: the
+    yaw servos' command, and the slide servos' aimed by :func:`_aim`."""
+    for i in range(wheels.shape[0]):
+        left = clip(wheels[i, 0], -limit, limit)
+        right = clip(wheels[i, 1], -limit, limit)
+        v_cmd[i] = r * (right + left) / 2
+        w_cmd[i] = r * (right - left) / track
+        ctrl[ctrl_yaw[i]] = w_cmd[i]
+    _aim(qpos, yaw_index, ctrl, ctrl_x, ctrl_y, v_cmd, w_cmd, half_dt)
+
+
+@njit(cache=True)
+def _aim(
+    qpos: np.ndarray, yaw_index: np.ndarray, ctrl: np.ndarray, ctrl_x: np.ndarray,
+    ctrl_y: np.ndarray, v_cmd: np.ndarray, w_cmd: np.ndarray, half_dt: float,
+) -> None:  # fmt: skip
+    """Planar: the world-frame speed servos along the heading half a physics step ahead."""
+    for i in range(v_cmd.size):
+        yaw = qpos[yaw_index[i]] + half_dt * w_cmd[i]
+        ctrl[ctrl_x[i]] = v_cmd[i] * np.cos(yaw)
+        ctrl[ctrl_y[i]] = v_cmd[i] * np.sin(yaw)
 
 
 # Benchmark -----------------------------------------------------------------------------
@@ -470,18 +560,21 @@ def bench_step(map_: Map, n: int, params: RobotParams, seconds: float = 5.0) -> 
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m sjrl.physics.robot [MAP] [-n N] [-s SECONDS]``: raw mj_step cost per fidelity."""
+    """``python -m sjrl.physics.robot [MAP] [-n N] [-s SECONDS] [--fidelity F]
+    [--physics-dt DT]``: raw mj_step cost per fidelity."""
     ap = argparse.ArgumentParser(prog="python -m sjrl.physics.robot", description=main.__doc__)
     ap.add_argument("map", nargs="?", default="warehouse_small", help="map file or name")
     ap.add_argument("-n", type=int, default=256, help="robots")
     ap.add_argument("-s", type=float, default=5.0, help="simulated seconds")
     ap.add_argument("--fidelity", choices=MUJOCO_FIDELITIES, action="append")
+    ap.add_argument("--physics-dt", type=float, default=None,
+                    help="physics step (s); default: the fidelity's")  # fmt: skip
     args = ap.parse_args(argv)
     from sjrl.grid import load_map
 
     map_ = load_map(args.map)
     for fidelity in args.fidelity or MUJOCO_FIDELITIES:
-        p = replace(RobotParams(), fidelity=fidelity, physics_dt=None)
+        p = replace(RobotParams(), fidelity=fidelity, physics_dt=args.physics_dt)
         r = bench_step(map_, args.n, p, args.s)
         print(
             f"{fidelity:7s} {map_.name} N={args.n} dt={p.physics_dt}: "

@@ -1,8 +1,9 @@
 """Clearance and collision measurement of a physical run.
 
 Clearance of two robots = centre distance minus two radii (0 when they touch). Called
-once per control tick, :class:`SafetyMonitor` finds the pairs closer than ``threshold``
-with a k-d tree and keeps:
+once per control tick, :class:`SafetyMonitor` finds every robot's nearest neighbour and
+the pairs closer than ``threshold`` in one compiled sweep over the robots sorted by x
+(numba; the distances are the k-d tree's to the bit, ``sqrt(dx^2 + dy^2)``) and keeps:
 
 - the minimum clearance overall and per robot (exact nearest-neighbour distances by
   default; with ``exact=False`` only close pairs are measured and a robot with none
@@ -19,7 +20,7 @@ with a k-d tree and keeps:
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
+from numba import njit
 
 
 class SafetyMonitor:
@@ -31,7 +32,7 @@ class SafetyMonitor:
         threshold: clearance (m) below which time is counted, >= 0.
         near_miss: clearance (m) below which an approach without contact is a near miss.
         exact: measure the exact nearest-neighbour clearance of every robot at every
-            tick (256 robots: about 0.3 ms per tick, against 0.1 ms for close pairs only).
+            tick (256 robots: about 20 us per tick); else only close pairs.
 
     ``clearance_now`` is the smallest clearance at the latest tick (inf before any, or
     with one robot).
@@ -74,8 +75,10 @@ class SafetyMonitor:
         self.robot_obstacle_contacts = np.zeros(n, dtype=np.int64)
         self._touching = np.zeros(0, dtype=np.int64)  # pair keys i*N+j (i<j) in contact
         self._on_obstacle = np.zeros(n, dtype=bool)
+        self._any_on_obstacle = False
         self._close = np.zeros(0, dtype=np.int64)  # pair keys below near_miss (episodes)
         self._close_touched = np.zeros(0, dtype=bool)  # ... whose episode had contact
+        self._order = np.arange(n)  # robots sorted by x at the latest tick
 
     def observe(
         self, t: float, dt: float, xy: np.ndarray, contact_pairs: np.ndarray | None = None
@@ -95,26 +98,26 @@ class SafetyMonitor:
         if n < 2:
             return
 
-        tree = cKDTree(xy)
+        diameter = 2 * self.radius
         if self.exact:
-            dist, _ = tree.query(xy, k=2)
-            per_robot = dist[:, 1] - 2 * self.radius
+            # Every robot's nearest neighbour, folded into the per-robot minima.
+            now = _nearest(xy, self._order, diameter, self.robot_min_clearance)
             # The usual tick: no pair is within reach, so there are no close pairs to list.
-            near = per_robot.min() < self._reach
+            near = now < self._reach
         else:
+            _sort_by_x(xy, self._order)
             near = True
         if near:
-            pairs = tree.query_pairs(2 * self.radius + self._reach, output_type="ndarray")
-            pairs = pairs.reshape(-1, 2).astype(np.int64)
+            pairs, gap = _close_pairs(xy, self._order, diameter, self._reach)
         else:
-            pairs = np.zeros((0, 2), dtype=np.int64)
-        gap = np.linalg.norm(xy[pairs[:, 0]] - xy[pairs[:, 1]], axis=1) - 2 * self.radius
+            pairs, gap = _NO_PAIRS, _NO_GAPS
         if not self.exact:
             per_robot = np.full(n, self._reach)
             np.minimum.at(per_robot, pairs.ravel(), np.repeat(gap, 2))
-        self.clearance_now = float(per_robot.min())
-        self.min_clearance = min(self.min_clearance, self.clearance_now)
-        np.minimum(self.robot_min_clearance, per_robot, out=self.robot_min_clearance)
+            now = float(per_robot.min())
+            np.minimum(self.robot_min_clearance, per_robot, out=self.robot_min_clearance)
+        self.clearance_now = now
+        self.min_clearance = min(self.min_clearance, now)
 
         if pairs.size == 0:
             self._near_misses(pairs, touching)
@@ -129,7 +132,7 @@ class SafetyMonitor:
         """Count contacts that begin now; returns the robot-robot pair keys touching now."""
         n = self.num_robots
         empty = contact_pairs is None or len(contact_pairs) == 0
-        if empty and self._touching.size == 0 and not self._on_obstacle.any():
+        if empty and self._touching.size == 0 and not self._any_on_obstacle:
             return self._touching  # the usual tick: nothing touches, nothing did
         cp = np.zeros((0, 2), np.int64) if empty else np.asarray(contact_pairs)
         cp = cp.astype(np.int64).reshape(-1, 2)
@@ -154,6 +157,7 @@ class SafetyMonitor:
         self.obstacle_contacts += int(started.sum())
         self.robot_obstacle_contacts += started
         self._on_obstacle = on
+        self._any_on_obstacle = bool(on.any())
         return keys
 
     def _near_misses(self, close_pairs: np.ndarray, touching: np.ndarray) -> None:
@@ -199,3 +203,84 @@ class SafetyMonitor:
                 "obstacle_contacts": self.robot_obstacle_contacts.tolist(),
             },
         }
+
+
+_NO_PAIRS = np.zeros((0, 2), dtype=np.int64)
+_NO_GAPS = np.zeros(0)
+
+
+@njit(cache=True)
+def _sort_by_x(xy: np.ndarray, order: np.ndarray) -> None:
+    """Sort the permutation ``order`` by x in place: insertion sort, which is linear on the
+    last tick's order (robots move a few centimetres per tick)."""
+    for a in range(1, order.size):
+        k = order[a]
+        x = xy[k, 0]
+        b = a - 1
+        while b >= 0 and xy[order[b], 0] > x:
+            order[b + 1] = order[b]
+            b -= 1
+        order[b + 1] = k
+
+
+@njit(cache=True)
+def _nearest(xy: np.ndarray, order: np.ndarray, diameter: float, minima: np.ndarray) -> float:
+    """Every robot's clearance to its nearest neighbour (centre distance - ``diameter``):
+    folded into ``minima [N]`` in place; returns the smallest (inf for a lone robot).
+
+    ``order``, the robots sorted by x at the latest tick, is sorted anew first. From each
+    robot outwards in both directions until the x distance alone is no shorter than the best
+    distance found; squared distances are compared and the root taken once (the root is
+    monotone: the same bits).
+    """
+    n = xy.shape[0]
+    _sort_by_x(xy, order)
+    xs, ys = xy[order, 0], xy[order, 1]
+    smallest = np.inf
+    for a in range(n):
+        x, y = xs[a], ys[a]
+        squared = np.inf
+        for b in range(a + 1, n):
+            dx = x - xs[b]
+            if dx * dx >= squared:
+                break
+            dy = y - ys[b]
+            squared = min(squared, dx * dx + dy * dy)
+        for b in range(a - 1, -1, -1):
+            dx = x - xs[b]
+            if dx * dx >= squared:
+                break
+            dy = y - ys[b]
+            squared = min(squared, dx * dx + dy * dy)
+        gap = np.sqrt(squared) - diameter
+        i = order[a]
+        minima[i] = min(minima[i], gap)
+        smallest = min(smallest, gap)
+    return smallest
+
+
+@njit(cache=True)
+def _close_pairs(
+    xy: np.ndarray, order: np.ndarray, diameter: float, reach: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs ``[K, 2]`` (i < j) whose clearance (centre distance - ``diameter``) is at most
+    ``reach``, and their clearances ``[K]``; ``order`` sorts the robots by x."""
+    n = xy.shape[0]
+    limit = diameter + reach
+    found = []
+    for a in range(n):
+        i = order[a]
+        for b in range(a + 1, n):
+            j = order[b]
+            dx = xy[j, 0] - xy[i, 0]
+            if dx > limit:
+                break
+            dy = xy[j, 1] - xy[i, 1]
+            d = np.sqrt(dx * dx + dy * dy)
+            if d <= limit:
+                found.append((min(i, j), max(i, j), d - diameter))
+    pairs = np.empty((len(found), 2), dtype=np.int64)
+    gap = np.empty(len(found))
+    for k, (i, j, g) in enumerate(found):
+        pairs[k, 0], pairs[k, 1], gap[k] = i, j, g
+    return pairs, gap

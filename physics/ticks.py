@@ -13,11 +13,13 @@ an action in progress. Here:
   An action that starts at tick k and is never held finishes at the end of tick
   ``k + T - 1``, and whoever waits for it may start at tick ``k + T``;
 - an action starts when the ADG releases it (``adg`` dispatch), or, under ``timed``, at
-  its nominal tick ``t * T`` (plan step t), ignoring the other robots, or as soon as the
+  its nominal tick ``t * T`` (plan step t; ``2 t T`` under the vertex models, whose
+  timestep budgets a turn and a drive), ignoring the other robots, or as soon as the
   robot has finished its previous action if that is later (a grid robot cannot skip an
   action, so a late robot stays late instead of being cut off as under planar ``timed``);
-- a tick lasts ``tick_s = nominal_step_s / T`` seconds (the planar executor's nominal
-  timestep, sjrl.physics.executor.nominal_step), so the figures read in physical time.
+- a tick lasts ``tick_s = nominal_step_s / T`` seconds (``/ 2T`` under the vertex models;
+  the planar executor's nominal timestep, sjrl.physics.executor.nominal_step), so the
+  figures read in physical time.
 
 Disturbances, in ticks:
 
@@ -89,7 +91,7 @@ def goal_time_course(
 class TickExecutor:
     """One run of the ticks fidelity; the same arguments as the planar
     :class:`~sjrl.physics.executor.Executor` but ``nominal_s``, the seconds of a nominal
-    timestep (``executor.nominal_step(params)``), and no recording."""
+    timestep (``executor.nominal_step(params, world.model.rotates)``), and no recording."""
 
     def __init__(
         self,
@@ -111,8 +113,11 @@ class TickExecutor:
         self.n = n = world.num_agents
         self.cells = world.map.cells
         self.per_action = params.ticks_per_action
+        # A timestep is one action under the rotation models, two (a turn, then the
+        # drive) under the vertex models (executor.nominal_step).
+        self.per_step = self.per_action * (1 if world.model.rotates else 2)
         self.nominal = nominal_s
-        self.tick_s = nominal_s / self.per_action
+        self.tick_s = nominal_s / self.per_step
         self.adg = ADG(n, world.pos, t0=world.t, cells=self.cells)
         rng = np.random.default_rng([seed, _DISTURBANCE_STREAM])
         self.disturb = Disturbances(disturbance, n, rng)
@@ -155,7 +160,7 @@ class TickExecutor:
             ):
                 self._commit()
         else:  # timed: keep the plan one timestep ahead of the clock
-            while world.t < self.steps and world.t * self.per_action <= self.tick + self.per_action:
+            while world.t < self.steps and world.t * self.per_step <= self.tick + self.per_step:
                 self._commit()
 
     # One tick --------------------------------------------------------------------------
@@ -182,7 +187,7 @@ class TickExecutor:
             robots = np.flatnonzero(start)
         else:
             robots = np.flatnonzero(free)
-            robots = robots[self._timestep[head[robots]] * self.per_action <= self.tick]
+            robots = robots[self._timestep[head[robots]] * self.per_step <= self.tick]
         left = int(np.count_nonzero(waiting)) - robots.size
         if robots.size == 0:
             return left

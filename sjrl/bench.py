@@ -24,6 +24,8 @@ Suites, each printing a table and optionally adding to one JSON file:
   warehouse_small layout): real-time factor of both fidelities, merged forward moves on
   and off (smart preset), and r2 + causal_pibt against standard + pibt under ADG
   dispatch at delay levels 0%, 10% and 30% (``--physics-steps`` timesteps; minutes).
+  Each row also gives the raw MuJoCo rate of the same fleet (map, robots, fidelity and
+  physics step; measured just before and after the run) and the pipeline's share of it.
 
 Maps are the benchmark maps that ship with sjrl (``sjrl/maps``), or those of ``--maps
 DIR``.
@@ -468,8 +470,17 @@ def headroom_suite(args) -> list[dict]:
 
 
 def physics_suite(args) -> list[dict]:
-    from sjrl.runner import run_scenario, summary_json
+    from sjrl.physics.robot import bench_step
+    from sjrl.runner import prepare, run_scenario, summary_json
     from sjrl.scenario import parse_scenario
+
+    def raw_rate(scenario) -> float:
+        """Real-time factor of MuJoCo's step alone for the run's fleet: the same map, number
+        of robots, fidelity and physics step, every robot spinning in place."""
+        params = scenario.robot.params()
+        seconds = 10.0 if params.fidelity == "planar" else 2.0
+        map_ = prepare(scenario, warm_up=False).map
+        return 1000.0 / bench_step(map_, scenario.agents.count, params, seconds)["ms_per_sim_s"]
 
     def run(label, model="r2", planner="causal_pibt", steps=None, level="none", **robot):
         data = {
@@ -482,7 +493,11 @@ def physics_suite(args) -> list[dict]:
             "robot": {"preset": "default", "fidelity": "planar", **robot},
             "disturbance": {"level": level},
         }
-        summary = summary_json(run_scenario(parse_scenario(data, None, Path.cwd()), jobs=1))
+        scenario = parse_scenario(data, None, Path.cwd())
+        # The raw rate just before and just after the run: the machine may be shared.
+        raw_before = raw_rate(scenario)
+        summary = summary_json(run_scenario(scenario, jobs=1))
+        raw = (raw_before + raw_rate(scenario)) / 2
         phys = {
             k: (v["mean"] if isinstance(v, dict) else v) for k, v in summary["physical"].items()
         }
@@ -495,12 +510,15 @@ def physics_suite(args) -> list[dict]:
             "steps": data["run"]["steps"],
             **robot,
             **phys,
+            "raw_realtime_factor": raw,
+            "pipeline_over_raw": phys["realtime_factor"] / raw,
         }
         print(
             f"  {label:40} {model:9} {level:8} grid {phys['grid_throughput']:.3f} "
             f"phys {phys['throughput_per_nominal_step']:.3f} exec/plan "
             f"{phys['executed_over_planned']:.3f} clearance {phys['min_clearance_m']:.3f} "
-            f"contacts {phys['contacts']:.0f}  x{phys['realtime_factor']:.1f} real time",
+            f"contacts {phys['contacts']:.0f}  x{phys['realtime_factor']:.1f} real time, "
+            f"raw MuJoCo x{raw:.1f}, ratio {row['pipeline_over_raw']:.2f}",
             flush=True,
         )
         return row

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import PHYSICAL_KEYS, PHYSICS, assert_one_line_error, run_cli
+from conftest import PHYSICAL_KEYS, PHYSICS, PNG_MAGIC, assert_one_line_error, run_cli
 
 GRID = """\
 [map]
@@ -23,8 +23,6 @@ count = 3
 [run]
 steps = 4
 """
-
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.fixture(autouse=True)

@@ -198,6 +198,63 @@ def test_rotation_cycles_of_standard_plans_execute_safely():
     assert groups > 0
 
 
+def event_log(plan: Plan, lead: int, rng: np.random.Generator, compact: bool) -> list:
+    """``execute`` as a log of (time, start or finish, agent, timestep); with ``compact``
+    the graph is compacted after every committed timestep and the held node ids are
+    renumbered, as the physical executor does."""
+    n = plan.pos.shape[1]
+    adg = ADG(n, plan.pos[0])
+    events: list[tuple[float, int, int, int]] = []  # (time, seq, kind 0=finish 1=start, node)
+    busy = np.zeros(n, dtype=bool)
+    now, seq, log, dropped = 0.0, 0, [], 0
+    while True:
+        while adg.horizon < plan.steps and adg.horizon < adg.done_timesteps().min() + lead:
+            t = adg.horizon
+            adg.add_timestep(t, plan.pos[t], plan.pos[t + 1], plan.ori[t], plan.ori[t + 1],
+                             plan.goals[t])  # fmt: skip
+            if compact:
+                held = [node for _, _, _, node in events]
+                shift = adg.compact(keep_from=min(held, default=None))
+                events = [(a, b, c, node - shift) for a, b, c, node in events]
+                dropped += shift
+        for a in adg.ready_agents(~busy).tolist():
+            delay = rng.uniform(0.0, 2.0) if rng.random() < 0.3 else 0.0
+            heapq.heappush(events, (now + delay, seq, 1, int(adg.next_node(a))))
+            seq += 1
+            busy[a] = True
+        if not events:
+            adg.check_deadlock(busy)
+            break
+        now, _, kind, node = heapq.heappop(events)
+        agent = int(adg.agent[node])
+        log.append((now, kind, agent, int(adg.timestep[node])))
+        if kind == 1:
+            adg.start(node)
+            heapq.heappush(events, (now + rng.uniform(0.2, 1.5), seq, 0, node))
+            seq += 1
+        else:
+            adg.finish(node)
+            busy[agent] = False
+    assert adg.total_pending == 0 and adg.dropped == dropped
+    if compact:
+        assert dropped > 0 and adg.num_nodes < dropped  # the graph stayed small
+    return log
+
+
+@pytest.mark.parametrize(("model", "agents"), [("r2", 12), ("standard", 16), ("rotation", 14)])
+def test_compaction_changes_no_execution(model, agents):
+    # Dense open maps: rotation cycles (groups) too, and nodes that straddle the cut.
+    cycles = 0
+    for seed in range(3):
+        world = World(grid.empty(5, 5), model, agents, seed=seed)
+        plan = planned(world, planner_for(PLANNER_OF[model], world, seed), 40)
+        logs = [event_log(plan, 3, np.random.default_rng(seed), compact) for compact in (0, 1)]
+        assert logs[0] == logs[1]
+        cycles += build(plan).num_groups
+    if model == "standard":
+        assert cycles > 0
+
+
 # Hand cases ---------------------------------------------------------------------------------
 
 LINE = "......"

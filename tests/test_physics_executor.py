@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sjrl.physics.executor import CLEARANCE_THRESHOLD, Executor
+import sjrl.physics.executor as executor_module
+from sjrl.physics.executor import CLEARANCE_THRESHOLD, TRACKING_FIGURES, Executor
 from sjrl.physics.params import DisturbanceParams, RobotParams
 from sjrl.planners import make_planner
 from sjrl.runner import prepare, run_scenario, run_seed
@@ -114,6 +115,20 @@ def test_adg_run_completes_safely_for_every_model(model, planner):
     assert p["adg_wait_s"] >= 0
 
 
+@pytest.mark.parametrize("fidelity", ["planar", "wheels"])
+def test_tracking_error_is_measured_and_small(fidelity):
+    robot = {"fidelity": fidelity}
+    _, p = physical(scenario(map="empty:4x6", agents=4, steps=12, robot=robot))
+    mean, largest = p["tracking_error_mean_m"], p["tracking_error_max_m"]
+    # The robots do follow their references: within the completion tolerance (5 cm).
+    assert 0.0 < mean < largest < RobotParams().pos_tol
+
+
+def test_ticks_have_no_tracking_error():
+    _, p = physical(scenario(map="empty:4x6", agents=4, steps=4, robot={"fidelity": "ticks"}))
+    assert all(p[key] is None for key in TRACKING_FIGURES)
+
+
 # 2. + 5. The strongest disturbance level, and determinism ----------------------------------
 
 
@@ -144,6 +159,18 @@ def test_same_seed_and_level_give_identical_physical_figures(high_runs):
 def test_other_seed_gives_other_figures(high_runs):
     other = run_seed(scenario(agents=8, steps=24, level="high", seed=2), 2)["physical"]
     assert other["sim_time_s"] != high_runs[0]["sim_time_s"]
+
+
+@pytest.mark.parametrize("robot", [{}, {"preset": "smart"}])
+def test_compacting_the_adg_changes_no_figure(monkeypatch, robot):
+    # A lifelong run drops the ADG's finished nodes from time to time; here after every
+    # few nodes, merged drives (smart) included: the run must not notice.
+    s = scenario(agents=8, steps=24, level="delay30", robot=robot)
+    plain = run_seed(s, 0)["physical"]
+    monkeypatch.setattr(executor_module, "COMPACT_NODES", 4)
+    compacted = run_seed(s, 0)["physical"]
+    a, b = ({k: v for k, v in p.items() if k not in WALL_CLOCK} for p in (plain, compacted))
+    assert a == b
 
 
 # 3. Timed dispatch under delays is unsafe, ADG on the same scenario is not -----------------

@@ -39,6 +39,9 @@ from numba import njit
 
 MOVE, ROTATE = 0, 1
 KIND_NAMES = ("move", "rotate")
+# At this many nodes an executor drops the finished ones (ADG.compact): a lifelong run
+# would otherwise keep every action it ever planned.
+COMPACT_NODES = 1 << 16
 _INITIAL_CAPACITY = 1024
 
 

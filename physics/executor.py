@@ -43,6 +43,7 @@ import ruckig
 from numba import njit
 
 from sjrl.errors import ScenarioError
+from sjrl.physics import adg as adg_module
 from sjrl.physics.adg import ADG, MOVE
 from sjrl.physics.delays import LorrDelays
 from sjrl.physics.disturbances import Disturbances
@@ -54,7 +55,6 @@ from sjrl.world import World
 
 POSE_LOG_DT = 0.1  # s between pose-log samples
 DEADLOCK_CHECK_DT = 1.0  # s between ADG deadlock checks
-COMPACT_NODES = 1 << 16  # ADG nodes at which the finished ones are dropped
 CLEARANCE_THRESHOLD = 0.1  # m: "time below clearance" counts below this
 # Distance from robot to reference at every control tick: over all robots and ticks.
 TRACKING_FIGURES = ("tracking_error_mean_m", "tracking_error_max_m")
@@ -204,7 +204,7 @@ class Executor:
         self.release_at = np.zeros(n)
         self.frozen_until = np.zeros(n)
         self.goal_times: list[float] = []  # simulated time of every physical goal
-        self._compact_at = COMPACT_NODES
+        self._compact_at = adg_module.COMPACT_NODES
         # Tracking error, robot to the reference it was driven to at every control tick: sum,
         # largest; samples; the references of the latest tick.
         self._errors = np.zeros(2)
@@ -269,7 +269,7 @@ class Executor:
             self.node[self.node >= 0] -= shift
             self.drive = [[q - shift for q in drive] for drive in self.drive]
         # Compacting costs the unfinished part of the graph: not more often than it doubles.
-        self._compact_at = max(COMPACT_NODES, 2 * self.adg.num_nodes)
+        self._compact_at = max(adg_module.COMPACT_NODES, 2 * self.adg.num_nodes)
 
     def _plan_ahead(self) -> None:
         world = self.world

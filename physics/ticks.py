@@ -49,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from sjrl.physics import adg as adg_module
 from sjrl.physics.adg import ADG, MOVE
 from sjrl.physics.delays import LorrDelays
 from sjrl.physics.disturbances import Disturbances
@@ -131,6 +132,7 @@ class TickExecutor:
         self.heading = np.asarray(world.ori, dtype=np.int64).copy()
         self.heading_after = self.heading.copy()
         self.tick = 0  # ticks simulated so far
+        self._compact_at = adg_module.COMPACT_NODES
         self._fields()
         self._never_blocked = np.zeros(n, dtype=bool)
         self.goal_ticks: list[int] = []  # the tick at whose end each goal was reached
@@ -142,7 +144,19 @@ class TickExecutor:
         v0, o0 = world.pos.copy(), world.ori.copy()
         arrived = self.plan_step()
         self.adg.add_timestep(world.t - 1, v0, world.pos, o0, world.ori, arrived)
+        if self.adg.num_nodes >= self._compact_at:
+            self._compact()
         self._fields()
+
+    def _compact(self) -> None:
+        """Drop the ADG's finished nodes, as the planar executor does, and renumber the
+        nodes in progress."""
+        held = self.node[self.node >= 0]
+        shift = self.adg.compact(keep_from=int(held.min()) if held.size else None)
+        if shift:
+            self.node[self.node >= 0] -= shift
+        # Compacting costs the unfinished part of the graph: not more often than it doubles.
+        self._compact_at = max(adg_module.COMPACT_NODES, 2 * self.adg.num_nodes)
 
     def _fields(self) -> None:
         """Views of the ADG's fixed node fields, taken once per commit (not per tick)."""

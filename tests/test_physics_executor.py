@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-import sjrl.physics.executor as executor_module
+import sjrl.physics.adg as adg_module
 from sjrl.physics.executor import CLEARANCE_THRESHOLD, TRACKING_FIGURES, Executor
 from sjrl.physics.params import DisturbanceParams, RobotParams
 from sjrl.planners import make_planner
@@ -161,13 +161,13 @@ def test_other_seed_gives_other_figures(high_runs):
     assert other["sim_time_s"] != high_runs[0]["sim_time_s"]
 
 
-@pytest.mark.parametrize("robot", [{}, {"preset": "smart"}])
+@pytest.mark.parametrize("robot", [{}, {"preset": "smart"}, {"fidelity": "ticks"}])
 def test_compacting_the_adg_changes_no_figure(monkeypatch, robot):
     # A lifelong run drops the ADG's finished nodes from time to time; here after every
     # few nodes, merged drives (smart) included: the run must not notice.
     s = scenario(agents=8, steps=24, level="delay30", robot=robot)
     plain = run_seed(s, 0)["physical"]
-    monkeypatch.setattr(executor_module, "COMPACT_NODES", 4)
+    monkeypatch.setattr(adg_module, "COMPACT_NODES", 4)
     compacted = run_seed(s, 0)["physical"]
     a, b = ({k: v for k, v in p.items() if k not in WALL_CLOCK} for p in (plain, compacted))
     assert a == b

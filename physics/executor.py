@@ -142,9 +142,9 @@ def execute(
 def _load_simulation() -> None:
     """Import the MuJoCo side into this module's namespace, on the first Executor: the
     ticks fidelity runs without mujoco."""
-    global FORWARD, ROTATE, Primitives, Tracker, track, Fleet, grid_pose, wrap_angle
+    global FORWARD, ROTATE, Primitives, Tracker, track, make_fleet, grid_pose, wrap_angle
     from sjrl.physics.motion import FORWARD, ROTATE, Primitives, Tracker, track
-    from sjrl.physics.robot import Fleet, grid_pose, wrap_angle
+    from sjrl.physics.robot import grid_pose, make_fleet, wrap_angle
 
 
 class Executor:
@@ -179,13 +179,18 @@ class Executor:
         self.n = n
         self.map = world.map
         start = grid_pose(self.map.cells[world.pos], world.ori, params.cell)
-        self.fleet = Fleet(self.map, start, params)
+        self.groups = _fidelity_groups(params, n)
+        self.fleet = make_fleet(self.map, start, params)
         self.adg = ADG(n, world.pos, t0=world.t, cells=self.map.cells)
         self.prims = Primitives(params, start)
         self.tracker = Tracker(params)
         rng = np.random.default_rng([seed, 0xD15])
         self.disturb = Disturbances(disturbance, n, rng)
-        self.safety = SafetyMonitor(n, params.radius, CLEARANCE_THRESHOLD, NEAR_MISS)
+        self.safety = SafetyMonitor(
+            n, params.radius, CLEARANCE_THRESHOLD, NEAR_MISS, groups=self.groups or None
+        )
+        # Per fidelity group of a mixed fleet: tracking error sum and largest value.
+        self._group_errors = {name: np.zeros(2) for name in self.groups}
         self.nominal = nominal_step(params, world.model.rotates)
         self._drive_s = _rest_to_rest(params.cell, params.v_max, params.a_max, params.jerk_max)
         # LoRR delays: tick k is the time [k, k + 1) * tick_s, ticks_per_action ticks to
@@ -582,6 +587,10 @@ class Executor:
             clock, advance = self.clock, dt
         else:
             clock, rate, advance = np.full(self.n, t + dt), np.ones(self.n), 0.0
+        for name, ids in self.groups.items():  # (mixed fleets only) as track measures it
+            error = np.hypot(*(self._last_ref[ids] - self._poses[ids, :2]).T)
+            self._group_errors[name] += (error.sum(), 0.0)
+            self._group_errors[name][1] = max(self._group_errors[name][1], error.max())
         wheels = track(self.prims, self.tracker, clock, rate, self._poses, advance, self._errors,
                        self._last_ref)  # fmt: skip
         self._error_samples += self.n
@@ -628,7 +637,20 @@ class Executor:
             "wall_s": wall,
             "incomplete": incomplete,
             **self._lorr_figures(),
+            **self._group_figures(),
         }
+
+    def _group_figures(self) -> dict[str, Any]:
+        """A mixed fleet's figures per fidelity group (``groups``: wheels, planar)."""
+        if not self.groups:
+            return {}
+        groups = self.safety.group_summary()
+        samples = max(1, self._error_samples // self.n)  # control ticks
+        for name, ids in self.groups.items():
+            total, largest = self._group_errors[name]
+            groups[name]["tracking_error_mean_m"] = float(total / (samples * len(ids)))
+            groups[name]["tracking_error_max_m"] = float(largest)
+        return {"groups": groups}
 
     def _lorr_figures(self) -> dict[str, Any]:
         """With the LoRR delay model: the tick length and every robot's delay intervals
@@ -641,6 +663,24 @@ class Executor:
         """Goals per minute in windows of ``window`` nominal timesteps of physical time,
         the steady state (the second half of the run) and the decay ratio."""
         return goal_time_course(np.asarray(self.goal_times), sim, self.nominal, self.window)
+
+
+def _fidelity_groups(params: RobotParams, n: int) -> dict[str, np.ndarray]:
+    """Robot ids per fidelity of a mixed fleet (``[robot] wheels_robots``); {} without."""
+    ids = params.wheels_robots
+    if not ids:
+        return {}
+    if len(ids) > n or max(ids) >= n:
+        what = f"{len(ids)} robots" if len(ids) > n else f"robot id {max(ids)}"
+        raise ScenarioError(
+            f"names {what} but the run has {n} robots (ids 0..{n - 1})",
+            table="robot",
+            key="wheels_robots",
+        )
+    wheels = np.zeros(n, dtype=bool)
+    wheels[list(ids)] = True
+    groups = {"wheels": np.flatnonzero(wheels), "planar": np.flatnonzero(~wheels)}
+    return {name: robots for name, robots in groups.items() if robots.size}
 
 
 def _wrap(a: float) -> float:

@@ -90,6 +90,9 @@ class RobotParams:
     top wheel speed for the tracking controller's feedback."""
     ticks_per_action: int = 10
     """Ticks of one action (LoRR's agentCounter); a tick lasts nominal_step / this (s)."""
+    wheels_robots: tuple[int, ...] = ()
+    """Robot ids on the wheels fidelity in a mixed fleet (the rest on ``fidelity``,
+    which must then be planar); a count k means the first k ids. Empty: one fidelity."""
 
     def __post_init__(self) -> None:
         positive = (
@@ -117,6 +120,7 @@ class RobotParams:
                 "RobotParams", "wheel_margin", f"must be >= 1, got {self.wheel_margin!r}"
             )
         _set_count(self, "RobotParams", "ticks_per_action", minimum=1)
+        object.__setattr__(self, "wheels_robots", _robot_ids(self.wheels_robots, self.fidelity))
         for name, base in (
             ("yaw_rate_max", self.v_max), ("yaw_acc_max", self.a_max),
             ("yaw_jerk_max", self.jerk_max),
@@ -324,6 +328,36 @@ class DisturbanceParams:
     def lorr(self) -> bool:
         """Whether the LoRR delay model is on."""
         return self.lorr_event != "none"
+
+
+def _robot_ids(value: Any, fidelity: str) -> tuple[int, ...]:
+    """``RobotParams.wheels_robots`` as a tuple of distinct robot ids (a count k: 0..k-1)."""
+
+    def fail(message: str) -> ParamError:
+        return ParamError("RobotParams", "wheels_robots", message)
+
+    def is_int(x: Any) -> bool:
+        return isinstance(x, numbers.Integral) and not isinstance(x, bool)
+
+    if is_int(value):
+        if value < 0:
+            raise fail(f"must be a count >= 0 or a list of robot ids, got {value!r}")
+        ids = tuple(range(int(value)))
+    elif isinstance(value, list | tuple) and all(is_int(x) for x in value):
+        ids = tuple(int(x) for x in value)
+        if any(x < 0 for x in ids):
+            raise fail(f"robot ids must be >= 0, got {min(ids)}")
+        if len(set(ids)) != len(ids):
+            dup = next(x for x in ids if ids.count(x) > 1)
+            raise fail(f"robot id {dup} is listed twice")
+    else:
+        raise fail(f"must be a count >= 0 or a list of robot ids, got {value!r}")
+    if ids and fidelity != "planar":
+        raise fail(
+            f"a mixed fleet puts the other robots on the planar fidelity, not {fidelity!r}; "
+            'set fidelity = "planar" or drop wheels_robots'
+        )
+    return ids
 
 
 def _set_count(obj: Any, owner: str, name: str, minimum: int) -> None:

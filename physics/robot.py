@@ -30,7 +30,7 @@ import numpy as np
 from numba import njit
 
 from sjrl.grid import Map
-from sjrl.physics.params import MUJOCO_FIDELITIES, RobotParams
+from sjrl.physics.params import DEFAULT_PHYSICS_DT, MUJOCO_FIDELITIES, RobotParams
 
 MODEL_PATH = Path(str(resources.files("sjrl.models") / "diffbot.xml"))
 """The MJCF of one robot (loads on its own, with a floor): ``models/diffbot.xml`` in the
@@ -474,6 +474,133 @@ class Fleet:
 
 _NO_PAIRS = np.zeros((0, 2), dtype=np.int64)
 _NO_PAIRS.flags.writeable = False
+
+
+def wheels_group_params(params: RobotParams) -> RobotParams:
+    """The settings of a mixed fleet's wheels robots: ``params`` on the wheels fidelity,
+    at the wheels' default physics step (or the planar group's, where that is finer)."""
+    dt = min(params.physics_dt, DEFAULT_PHYSICS_DT["wheels"])
+    return replace(params, fidelity="wheels", physics_dt=dt, wheels_robots=())
+
+
+class MixedFleet:
+    """Robots on two fidelities stepped in lockstep: ``params.wheels_robots`` on the wheels
+    fidelity, the rest on the planar one, each group a :class:`Fleet` (its own MuJoCo
+    model and physics step) over the same map.
+
+    The interface is the :class:`Fleet`'s that the executor uses, in global robot ids:
+    poses and velocities are gathered in robot order, wheel speeds scattered to the
+    groups, and :meth:`step` integrates the same control period in both models. Contacts
+    are each model's own (wheels-wheels, planar-planar, robot-obstacle): a wheels robot
+    and a planar one cannot touch physically, so their approaches show only in the
+    clearance that :class:`~sjrl.physics.safety.SafetyMonitor` measures from the poses.
+
+    Attributes: ``params`` (the planar group's), ``wheels`` and ``planar`` (the two
+    :class:`Fleet`), ``wheels_ids`` and ``planar_ids`` (``[K]`` global ids of each
+    group's robots, in the group's order), ``num_robots``, ``map``.
+    """
+
+    def __init__(self, map_: Map, start_poses: Poses, params: RobotParams):
+        poses = np.asarray(start_poses, dtype=np.float64)
+        n = poses.shape[0]
+        ids = np.asarray(params.wheels_robots, dtype=np.int64)
+        if ids.size == 0 or ids.size >= n or ids.max() >= n:
+            raise ValueError(
+                f"MixedFleet: wheels_robots must name some but not all of the {n} robots, "
+                f"got {params.wheels_robots}"
+            )
+        self.params, self.map, self.num_robots = params, map_, n
+        is_wheels = np.zeros(n, dtype=bool)
+        is_wheels[ids] = True
+        self.wheels_ids = np.flatnonzero(is_wheels)
+        self.planar_ids = np.flatnonzero(~is_wheels)
+        planar = replace(params, wheels_robots=())
+        self.wheels = Fleet(map_, poses[self.wheels_ids], wheels_group_params(params))
+        self.planar = Fleet(map_, poses[self.planar_ids], planar)
+        self._groups = ((self.wheels, self.wheels_ids), (self.planar, self.planar_ids))
+
+    @property
+    def time(self) -> float:
+        """Simulated time (s); both models keep the same."""
+        return self.planar.time
+
+    def poses(self) -> Poses:
+        """``[N, 3]`` in robot order; a new array."""
+        out = np.empty((self.num_robots, 3))
+        for fleet, ids in self._groups:
+            out[ids] = fleet.poses()
+        return out
+
+    def velocities(self) -> np.ndarray:
+        """``[N, 2]``: forward speed (m/s) and yaw rate (rad/s), in robot order."""
+        out = np.empty((self.num_robots, 2))
+        for fleet, ids in self._groups:
+            out[ids] = fleet.velocities()
+        return out
+
+    def set_wheel_speeds(self, w: WheelSpeeds) -> None:
+        """Command wheel speeds ``[N, 2]`` (robot order) to both groups."""
+        w = np.asarray(w, dtype=np.float64)
+        if w.shape != (self.num_robots, 2):
+            raise ValueError(f"wheel speeds must have shape ({self.num_robots}, 2), got {w.shape}")
+        for fleet, ids in self._groups:
+            fleet.set_wheel_speeds(w[ids])
+
+    def step(self, duration: float) -> None:
+        """Advance both models by ``duration`` seconds, each in its own physics steps."""
+        for fleet, _ in self._groups:
+            fleet.step(duration)
+
+    def reset(self) -> None:
+        """Both models back to the start poses at rest, time 0."""
+        for fleet, _ in self._groups:
+            fleet.reset()
+
+    def contact_pairs(self) -> np.ndarray:
+        """:meth:`Fleet.contact_pairs` of both models in global robot ids."""
+        parts = []
+        for fleet, ids in self._groups:
+            pairs = fleet.contact_pairs()
+            if pairs.size:
+                parts.append(np.where(pairs >= 0, ids[np.maximum(pairs, 0)], -1))
+        if not parts:
+            return _NO_PAIRS
+        return np.concatenate(parts) if len(parts) > 1 else parts[0]
+
+    def robot_contacts(self) -> np.ndarray:
+        """``[K, 2]`` sorted, distinct pairs (i < j) of robots touching, global ids."""
+        parts = [ids[fleet.robot_contacts()] for fleet, ids in self._groups]
+        pairs = np.concatenate(parts).reshape(-1, 2)
+        if pairs.size == 0:
+            return np.zeros((0, 2), dtype=np.int64)
+        return np.unique(np.sort(pairs, axis=1), axis=0)
+
+    def obstacle_contacts(self) -> np.ndarray:
+        """``[K]`` sorted global ids of robots touching an obstacle box or a wall."""
+        hits = [ids[fleet.obstacle_contacts()] for fleet, ids in self._groups]
+        return np.unique(np.concatenate(hits)).astype(np.int64)
+
+    def warnings(self) -> dict[str, int]:
+        """MuJoCo warnings of both models, summed by name."""
+        out: dict[str, int] = {}
+        for fleet, _ in self._groups:
+            for name, count in fleet.warnings().items():
+                out[name] = out.get(name, 0) + count
+        return out
+
+
+def make_fleet(map_: Map, start_poses: Poses, params: RobotParams) -> Fleet | MixedFleet:
+    """The fleet of ``params``: a :class:`MixedFleet` where some but not all robots are
+    ``wheels_robots``, one :class:`Fleet` otherwise (all of them: on the wheels fidelity)."""
+    n = np.asarray(start_poses).shape[0]
+    ids = params.wheels_robots
+    if ids and max(ids) >= n:
+        raise ValueError(f"wheels_robots names robot {max(ids)} of only {n} robots")
+    if not ids:
+        return Fleet(map_, start_poses, params)
+    if len(ids) == n:
+        return Fleet(map_, start_poses, wheels_group_params(params))
+    return MixedFleet(map_, start_poses, params)
 
 
 # Compiled state access (one call per control tick instead of a dozen numpy passes) ------

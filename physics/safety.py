@@ -33,6 +33,8 @@ class SafetyMonitor:
         near_miss: clearance (m) below which an approach without contact is a near miss.
         exact: measure the exact nearest-neighbour clearance of every robot at every
             tick (256 robots: about 20 us per tick); else only close pairs.
+        groups: named groups of robots (name -> robot ids), whose own figures
+            :meth:`group_summary` gives (a mixed fleet's wheels and planar robots).
 
     ``clearance_now`` is the smallest clearance at the latest tick (inf before any, or
     with one robot).
@@ -45,6 +47,7 @@ class SafetyMonitor:
         threshold: float = 0.1,
         near_miss: float = 0.05,
         exact: bool = True,
+        groups: dict[str, np.ndarray] | None = None,
     ) -> None:
         if num_robots < 1:
             raise ValueError(f"SafetyMonitor: num_robots must be >= 1, got {num_robots}")
@@ -79,6 +82,14 @@ class SafetyMonitor:
         self._close = np.zeros(0, dtype=np.int64)  # pair keys below near_miss (episodes)
         self._close_touched = np.zeros(0, dtype=bool)  # ... whose episode had contact
         self._order = np.arange(n)  # robots sorted by x at the latest tick
+        # Named groups of robots (a mixed fleet's fidelities): [N] bool masks.
+        self._groups: dict[str, np.ndarray] = {}
+        for name, ids in (groups or {}).items():
+            mask = np.zeros(n, dtype=bool)
+            mask[np.asarray(ids, dtype=np.int64)] = True
+            self._groups[name] = mask
+        self.group_time_below = dict.fromkeys(self._groups, 0.0)
+        self.group_contacts = dict.fromkeys(self._groups, 0)
 
     def observe(
         self, t: float, dt: float, xy: np.ndarray, contact_pairs: np.ndarray | None = None
@@ -125,7 +136,11 @@ class SafetyMonitor:
         below = pairs[gap < self.threshold]
         if below.size:
             self.time_below += dt
-            self.robot_time_below[np.unique(below)] += dt
+            robots = np.unique(below)
+            self.robot_time_below[robots] += dt
+            for name, mask in self._groups.items():
+                if mask[robots].any():
+                    self.group_time_below[name] += dt
         self._near_misses(pairs[gap < self.near_miss], touching)
 
     def _contacts(self, contact_pairs: np.ndarray | None) -> np.ndarray:
@@ -148,6 +163,8 @@ class SafetyMonitor:
         self.contacts += new.size
         np.add.at(self.robot_contacts, new // n, 1)
         np.add.at(self.robot_contacts, new % n, 1)
+        for name, mask in self._groups.items():
+            self.group_contacts[name] += int((mask[new // n] | mask[new % n]).sum())
         self._touching = keys
 
         obstacle = (cp >= 0).sum(axis=1) == 1
@@ -203,6 +220,24 @@ class SafetyMonitor:
                 "obstacle_contacts": self.robot_obstacle_contacts.tolist(),
             },
         }
+
+    def group_summary(self) -> dict[str, dict]:
+        """Per named group: its robots' figures. ``min_clearance_m`` is the smallest
+        clearance of a group robot to any robot (of either group), ``time_below_clearance_s``
+        the time while a group robot is in a pair below the threshold, ``contacts`` the
+        robot-robot contact events with a group robot in them."""
+        out = {}
+        for name, mask in self._groups.items():
+            low = float(self.robot_min_clearance[mask].min()) if mask.any() else np.inf
+            out[name] = {
+                "robots": int(mask.sum()),
+                "min_clearance_m": float(low) if np.isfinite(low) else None,
+                "time_below_clearance_s": float(self.group_time_below[name]),
+                "contacts": int(self.group_contacts[name]),
+                "near_misses": int(self.robot_near_misses[mask].sum()),
+                "obstacle_contacts": int(self.robot_obstacle_contacts[mask].sum()),
+            }
+        return out
 
 
 _NO_PAIRS = np.zeros((0, 2), dtype=np.int64)

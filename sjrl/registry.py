@@ -76,13 +76,13 @@ ROBOT_PRESETS = tuple(PRESETS)
 # steps, and ticks. So do LORR_EVENTS and LORR_DURATIONS, the LoRR delay model's names.)
 DISTURBANCE_LEVELS = tuple(LEVELS)
 # [robot] and [disturbance] keys that override a preset's or level's numbers: the numeric
-# fields of the parameter dataclasses (the robot's fidelity and merge flag and the LoRR
+# fields of the parameter dataclasses (the robot's fidelity, merge flag, wheels_robots and the LoRR
 # delay models are keys of their own; wheel_margin is an internal margin, not a scenario
 # key).
 ROBOT_NUMBERS = tuple(
     f.name
     for f in fields(RobotParams)
-    if f.name not in ("fidelity", "merge_forward", "wheel_margin")
+    if f.name not in ("fidelity", "merge_forward", "wheel_margin", "wheels_robots")
 )
 DISTURBANCE_NUMBERS = tuple(
     f.name for f in fields(DisturbanceParams) if f.name not in ("lorr_event", "lorr_duration")

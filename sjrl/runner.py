@@ -475,6 +475,11 @@ def _summarize(
             for key in physical[0]
             if key not in PER_SEED_ONLY
         }
+        if "groups" in physical[0]:  # a mixed fleet: each fidelity group's figures
+            summary["physical"]["groups"] = {
+                name: {k: over_seeds([p["groups"][name][k] for p in physical]) for k in figures}
+                for name, figures in physical[0]["groups"].items()
+            }
     return summary
 
 
@@ -592,6 +597,16 @@ PHYSICAL_COLUMNS = (
 )
 
 
+# A mixed fleet's per-group figures in the table: key, title, format.
+GROUP_COLUMNS = (
+    ("min_clearance_m", "min clearance (m)", "{:.3f}"),
+    ("contacts", "contacts", "{:.1f}"),
+    ("time_below_clearance_s", "below 0.1 m (s)", "{:.2f}"),
+    ("tracking_error_mean_m", "tracking mean (m)", "{:.4f}"),
+    ("tracking_error_max_m", "max (m)", "{:.3f}"),
+)
+
+
 def format_physical(summary: dict[str, Any]) -> str:
     """The physical-execution part of the `sjrl run` table (mean ± std over seeds)."""
     phys = summary["physical"]
@@ -610,6 +625,15 @@ def format_physical(summary: dict[str, Any]) -> str:
             lines.append(f"  {title:>20}: n/a")
             continue
         lines.append(f"  {title:>20}: {fmt.format(value['mean'])} ± {fmt.format(value['std'])}")
+    for name, figures in phys.get("groups", {}).items():  # a mixed fleet's groups
+        cells = [f"{figures['robots']['mean']:.0f} robots"]
+        for key, title, fmt in GROUP_COLUMNS:
+            value = figures[key]
+            if value is None:
+                cells.append(f"{title} n/a")
+            else:
+                cells.append(f"{title} {fmt.format(value['mean'])} ± {fmt.format(value['std'])}")
+        lines.append(f"  {name + ' robots':>20}: " + ", ".join(cells))
     windows = " ".join(f"{w:.1f}" for w in phys["goals_per_min_windows"]["mean"])
     window = summary["time_course"]["window"]
     lines.append(f"  goals/min per {window} nominal timesteps of physical time: {windows}")

@@ -498,10 +498,15 @@ class RobotSpec:
     fidelity: str = "planar"
     merge_forward: bool | None = None  # None: the preset's choice
     overrides: tuple[tuple[str, float], ...] = ()
+    # Robots on the wheels fidelity in a mixed fleet: a count (the first ids) or a list of
+    # ids (a TOML list, kept as a tuple); None: every robot on ``fidelity``.
+    wheels_robots: int | tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         _choice(self.preset, ROBOT_PRESETS, "robot", "preset")
         _choice(self.fidelity, FIDELITIES, "robot", "fidelity")
+        if isinstance(self.wheels_robots, list):  # a TOML list: hashable like the rest
+            object.__setattr__(self, "wheels_robots", tuple(self.wheels_robots))
         if self.merge_forward is not None and not isinstance(self.merge_forward, bool):
             raise ScenarioError(
                 f"must be true or false, got {_show(self.merge_forward)}",
@@ -520,6 +525,8 @@ class RobotSpec:
         overrides: dict[str, Any] = {**dict(self.overrides), "fidelity": self.fidelity}
         if self.merge_forward is not None:
             overrides["merge_forward"] = self.merge_forward
+        if self.wheels_robots is not None:
+            overrides["wheels_robots"] = self.wheels_robots
         with _as_scenario_error("robot"):
             return RobotParams.preset(self.preset, **overrides)
 
@@ -658,8 +665,18 @@ class Scenario:
             raise ScenarioError("a scenario name must be a non-empty string")
         if self.execution.mode == "physics":
             # Settings that only make sense together fail when the scenario is read.
-            self.robot.params()
+            robot = self.robot.params()
             self.disturbance.params()
+            if robot.wheels_robots and (
+                len(robot.wheels_robots) > self.agents.count
+                or max(robot.wheels_robots) >= self.agents.count
+            ):
+                raise ScenarioError(
+                    f"names robot ids up to {max(robot.wheels_robots)} but [agents] count is "
+                    f"{self.agents.count} (ids 0..{self.agents.count - 1})",
+                    table="robot",
+                    key="wheels_robots",
+                )
             if self.run.stop_on_gridlock:
                 raise ScenarioError(
                     "ends grid runs only; a physical run stops by its ADG deadlock check",

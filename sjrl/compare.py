@@ -24,7 +24,7 @@ from sjrl.errors import ScenarioError
 from sjrl.planners.plugin import is_known, planner_models
 from sjrl.pool import LOCAL, Backend, map_units
 from sjrl.registry import CHECKPOINT_PLANNERS, DISPATCH_MODES, DISTURBANCE_LEVELS, default_planner
-from sjrl.results import ResultsFile
+from sjrl.results import ResultsFile, already_done, appender
 from sjrl.scenario import PLACEMENT_KEYS, Scenario
 
 if TYPE_CHECKING:  # sjrl.execute loads the runner: only when plans are compared
@@ -234,16 +234,10 @@ def run_compare(
     With ``results`` (a results file of :func:`results_config`) each variant is appended
     as it finishes, and variants already in it are read back instead of run."""
     keys = [variant_key(v) for v in sweep]
-    done = {} if results is None else {i: results.get(key) for i, key in enumerate(keys)}
-    done = {i: result for i, result in done.items() if result is not None}
+    done = already_done(results, keys)
     todo = [i for i in range(len(sweep)) if i not in done]
-
-    def append(j: int, result: dict[str, Any]) -> None:
-        if results is not None:
-            results.append(keys[todo[j]], result)
-
     ran = map_units(_run_variant, [sweep[i] for i in todo], jobs, progress, desc="compare",
-                    unit="run", on_result=append,
+                    unit="run", on_result=appender(results, [keys[i] for i in todo]),
                     backend=scenario.run.pool if backend is None else backend)  # fmt: skip
     done.update(zip(todo, ran, strict=True))
     return {

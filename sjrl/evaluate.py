@@ -30,7 +30,7 @@ from sjrl.errors import ScenarioError
 from sjrl.grid import load_map
 from sjrl.pool import LOCAL, Backend, map_units
 from sjrl.registry import EVAL_METHODS, LEARNED_PLANNERS
-from sjrl.results import ResultsFile
+from sjrl.results import ResultsFile, already_done, appender
 from sjrl.scenario import PLACEMENT_KEYS, Scenario
 
 DEFAULT_AGENTS = tuple(range(32, 321, 32))  # the paper's 32..320 in steps of 32
@@ -140,13 +140,8 @@ def run_eval(
     counts = tuple(n for n in agent_counts if n <= free)
     points = [(method, checkpoint, n) for method, checkpoint in methods.items() for n in counts]
     keys = [point_key(scenario, method, n, checkpoint) for method, checkpoint, n in points]
-    done = {} if results is None else {i: results.get(key) for i, key in enumerate(keys)}
-    done = {i: unit for i, unit in done.items() if unit is not None}
+    done = already_done(results, keys)
     todo = [i for i in range(len(points)) if i not in done]
-
-    def append(j: int, unit: dict[str, Any]) -> None:
-        if results is not None:
-            results.append(keys[todo[j]], unit)
 
     # In this process, each point shows its own bar over timesteps; else one over points.
     here = scenario.run.jobs == 1 and backend.kind == "local"
@@ -154,7 +149,8 @@ def run_eval(
              for method, checkpoint, n in (points[i] for i in todo)]  # fmt: skip
     ran = map_units(functools.partial(_run_point, progress=progress and here), units,
                     scenario.run.jobs, progress=progress and not here, desc="eval",
-                    unit="point", on_result=append, backend=backend)  # fmt: skip
+                    unit="point", on_result=appender(results, [keys[i] for i in todo]),
+                    backend=backend)  # fmt: skip
     done.update(zip(todo, ran, strict=True))
     curves: dict[str, list[dict[str, Any]]] = {method: [] for method in methods}
     for i, (method, _, n) in enumerate(points):

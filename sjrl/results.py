@@ -15,6 +15,7 @@ import hashlib
 import json
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -104,3 +105,20 @@ class ResultsFile:
             f.flush()
             os.fsync(f.fileno())
         self.done[unit_id(key)] = result
+
+
+def already_done(results: ResultsFile | None, keys: list[Any]) -> dict[int, Any]:
+    """The results of the units ``keys`` that ``results`` holds already, by index (none
+    without a results file): a sweep runs only the others."""
+    if results is None:
+        return {}
+    found = {i: results.get(key) for i, key in enumerate(keys)}
+    return {i: result for i, result in found.items() if result is not None}
+
+
+def appender(results: ResultsFile | None, keys: list[Any]) -> Callable[[int, Any], None] | None:
+    """An ``on_result`` for ``pool.map_units`` over the units ``keys``: appends each
+    finished unit's result as it comes (None without a results file)."""
+    if results is None:
+        return None
+    return lambda i, result: results.append(keys[i], result)

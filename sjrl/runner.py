@@ -30,7 +30,7 @@ from sjrl.kinematics import get_model
 from sjrl.metrics import pairwise_distance, seed_stats
 from sjrl.pool import Backend, map_units
 from sjrl.registry import GUIDANCE_NAMED, VERDICTS
-from sjrl.results import ResultsFile
+from sjrl.results import ResultsFile, already_done
 from sjrl.scenario import PLACEMENT_KEYS, Scenario, check_agents_fit
 from sjrl.timecourse import StallWatch, time_course, world_record
 
@@ -353,10 +353,8 @@ def run_scenario(
         setup = prepare(scenario)
     show = progress and sys.stderr.isatty()
     keep = [keep_trace_of_first_seed and i == 0 for i in range(len(seeds))]
-    done = {}
-    if results is not None:
-        done = {i: results.get(seed) for i, seed in enumerate(seeds) if not keep[i]}
-        done = {i: result for i, result in done.items() if result is not None}
+    # A seed whose trace is kept runs again (traces are not stored in the file).
+    done = {i: result for i, result in already_done(results, seeds).items() if not keep[i]}
     todo = [i for i in range(len(seeds)) if i not in done]
     todo_seeds, todo_keep = [seeds[i] for i in todo], [keep[i] for i in todo]
     on_result = None if results is None else functools.partial(_append_seed, results)

@@ -25,7 +25,12 @@ Suites, each printing a table and optionally adding to one JSON file:
   and off (smart preset), and r2 + causal_pibt against standard + pibt under ADG
   dispatch at delay levels 0%, 10% and 30% (``--physics-steps`` timesteps; minutes).
   Each row also gives the raw MuJoCo rate of the same fleet (map, robots, fidelity and
-  physics step; measured just before and after the run) and the pipeline's share of it.
+  physics step; measured just before and after the run) and the pipeline's share of it;
+- ``memory``: resident memory over a long run of ``--agents`` agents for
+  ``--memory-steps`` (10,000) timesteps, grid (warehouse_small, r2 + causal_pibt) and
+  physical (the physics suite's planar r2 case, its pose log streamed to a temporary
+  file), each in a process of its own: VmRSS after timesteps 1,000, 2,000, 5,000 and the
+  last, and the last against 1,000 (issue 17 asks for at most +10%; an hour or more).
 
 Maps are the benchmark maps that ship with sjrl (``sjrl/maps``), or those of ``--maps
 DIR``.
@@ -163,6 +168,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--wheels-steps", type=int, default=16, help="planned timesteps of the wheels fidelity"
     )
+    parser.add_argument(
+        "--memory-steps", type=_positive_int, default=10_000,
+        help="timesteps of the memory suite's runs",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path, default=None, help="write all figures as JSON")
 
 
@@ -469,10 +478,29 @@ def headroom_suite(args) -> list[dict]:
     return rows
 
 
+def physics_scenario(agents, steps, model="r2", planner="causal_pibt", level="none",
+                     output=None, **robot):  # fmt: skip
+    """The physics suite's scenario: ``agents`` robots on the generated warehouse, expert
+    guidance, ADG dispatch, planar by default, one seed; ``output`` its [output] table."""
+    from sjrl.scenario import parse_scenario
+
+    data = {
+        "map": {"generator": "warehouse"},
+        "agents": {"count": agents},
+        "model": {"name": model},
+        "planner": {"name": planner, "guidance": "expert"},
+        "run": {"steps": steps, "seeds": [0]},
+        "execution": {"mode": "physics", "dispatch": "adg", "lead": 10},
+        "robot": {"preset": "default", "fidelity": "planar", **robot},
+        "disturbance": {"level": level},
+        "output": output or {},
+    }
+    return parse_scenario(data, None, Path.cwd())
+
+
 def physics_suite(args) -> list[dict]:
     from sjrl.physics.robot import bench_step
     from sjrl.runner import prepare, run_scenario, summary_json
-    from sjrl.scenario import parse_scenario
 
     def raw_rate(scenario) -> float:
         """Real-time factor of MuJoCo's step alone for the run's fleet: the same map, number
@@ -483,17 +511,8 @@ def physics_suite(args) -> list[dict]:
         return 1000.0 / bench_step(map_, scenario.agents.count, params, seconds)["ms_per_sim_s"]
 
     def run(label, model="r2", planner="causal_pibt", steps=None, level="none", **robot):
-        data = {
-            "map": {"generator": "warehouse"},
-            "agents": {"count": args.agents},
-            "model": {"name": model},
-            "planner": {"name": planner, "guidance": "expert"},
-            "run": {"steps": steps or args.physics_steps, "seeds": [0]},
-            "execution": {"mode": "physics", "dispatch": "adg", "lead": 10},
-            "robot": {"preset": "default", "fidelity": "planar", **robot},
-            "disturbance": {"level": level},
-        }
-        scenario = parse_scenario(data, None, Path.cwd())
+        steps = steps or args.physics_steps
+        scenario = physics_scenario(args.agents, steps, model, planner, level, **robot)
         # The raw rate just before and just after the run: the machine may be shared.
         raw_before = raw_rate(scenario)
         summary = summary_json(run_scenario(scenario, jobs=1))
@@ -507,7 +526,7 @@ def physics_suite(args) -> list[dict]:
             "planner": planner,
             "level": level,
             "agents": args.agents,
-            "steps": data["run"]["steps"],
+            "steps": steps,
             **robot,
             **phys,
             "raw_realtime_factor": raw,
@@ -537,10 +556,68 @@ def physics_suite(args) -> list[dict]:
     return rows
 
 
+MEMORY_AT = (1000, 2000, 5000)  # timesteps after which the memory suite reads VmRSS
+
+
+def memory_suite(args) -> list[dict]:
+    rows = []
+    for case in ("grid", "physical"):
+        print(f"  memory, {case}: {args.memory_steps:,} timesteps ...", flush=True)
+        rows.append(in_fresh_process(_memory_case, (case, args.agents, args.memory_steps)))
+    return rows
+
+
+def _resident_mb() -> float:
+    with open("/proc/self/status") as status:
+        line = next(line for line in status if line.startswith("VmRSS"))
+    return int(line.split()[1]) / 1024
+
+
+def _memory_case(unit) -> dict:
+    """One long run in a process of its own, reading VmRSS as it goes."""
+    import tempfile
+
+    from sjrl.runner import run_seed
+    from sjrl.scenario import parse_scenario
+
+    case, agents, steps = unit
+    at = sorted({t for t in MEMORY_AT if t < steps} | {steps})
+    rss: dict[int, float] = {}
+    done = [0]
+
+    def on_step() -> None:
+        done[0] += 1
+        if done[0] in at:
+            rss[done[0]] = _resident_mb()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        if case == "grid":
+            data = {"map": {"file": str(grid.map_path("warehouse_small"))},
+                    "agents": {"count": agents}, "planner": {"guidance": "uniform"},
+                    "run": {"steps": steps, "seeds": [0]}}  # fmt: skip
+            scenario = parse_scenario(data, None, Path.cwd())
+        else:
+            scenario = physics_scenario(agents, steps, output={"poses": f"{tmp}/poses.npz"})
+        t0 = time.perf_counter()
+        r = run_seed(scenario, 0, on_step=on_step, write_outputs=True)
+        wall = time.perf_counter() - t0
+    return {"case": f"memory, {case}", "agents": agents, "steps": steps, "wall_s": wall,
+            "rss_mb": {str(t): v for t, v in rss.items()},
+            "last_over_first": rss[at[-1]] / rss[at[0]],
+            "throughput": r["throughput"], "verdict": r["verdict"]}  # fmt: skip
+
+
 def print_rows(suite: str, rows: list[dict]) -> None:
     print(f"\n== {suite} ==")
     for r in rows:
-        if r.get("case") == "steady state":
+        if "rss_mb" in r:
+            course = ", ".join(f"{int(t):,}: {mb:.1f}" for t, mb in r["rss_mb"].items())
+            first = next(iter(r["rss_mb"]))
+            print(
+                f"{r['case']:18} N={r['agents']:<5} {r['steps']:,} timesteps, VmRSS MB after "
+                f"{course}; last/{int(first):,} {r['last_over_first']:.3f}  ({r['wall_s']:.0f} s)"
+            )
+        elif r.get("case") == "steady state":
             verdicts = "/".join(r["verdicts"])
             print(
                 f"{r['map']:18} {r['planner']:12} {r['model']:9} first 512 "
@@ -591,6 +668,7 @@ SUITES = {
     "learning": learning_suite,
     "headroom": headroom_suite,
     "physics": physics_suite,
+    "memory": memory_suite,
 }
 
 

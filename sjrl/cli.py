@@ -629,12 +629,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     results_path = _results_path(args)
     setup = _prepare_run(scenario, args, baseline)
     out = scenario.output
-    # The first seed keeps its trace when any per-run file is asked for.
-    keep_trace = any(p is not None for p in (out.trace, out.poses, out.record, out.lorr))
+    # The first seed writes the per-run files; it keeps its grid history (memory that
+    # grows with the run) only for the trace and the LoRR document.
+    keep_trace = out.trace is not None or out.lorr is not None
+    writes = keep_trace or out.poses is not None or out.record is not None
     results = _open_results(results_path, runner.results_config(scenario, setup), args.resume)
     summary = runner.run_scenario(
         scenario, progress=not args.quiet, keep_trace_of_first_seed=keep_trace, setup=setup,
-        results=results,
+        results=results, outputs_of_first_seed=writes,
     )  # fmt: skip
     if not args.quiet:
         print(runner.format_summary(summary))

@@ -181,6 +181,7 @@ def run_seed(
     setup: Setup | None = None,
     keep_trace: bool = False,
     on_step: Callable[[], None] | None = None,
+    write_outputs: bool | None = None,
 ) -> dict[str, Any]:
     """Run one seed of a scenario for ``scenario.run.steps`` timesteps.
 
@@ -194,7 +195,10 @@ def run_seed(
     course (sjrl.timecourse: ``steady_throughput``, ``decay_ratio``, ``stuck_agents``,
     ``verdict``, ``verdict_t`` and ``windows``) and ``stopped_at`` (the timestep at which
     ``[run] stop_on_gridlock`` ended the seed, else None); with ``keep_trace`` also
-    ``trace``, the lmapf-trace/1 document.
+    ``trace``, the lmapf-trace/1 document. ``write_outputs`` (default: ``keep_trace``)
+    writes the physical run's pose log and recording (``[output] poses``, ``record``);
+    they do not need the grid history, so a seed that writes them but keeps no trace
+    still runs in flat memory.
     """
     start = time.perf_counter()
     if setup is None:
@@ -222,9 +226,10 @@ def run_seed(
     physical = None
     if scenario.execution.mode == "physics":
         out = scenario.output
+        write = keep_trace if write_outputs is None else write_outputs
         physical = execute_physically(scenario, world, plan_step, seed,
-                                      poses_path=out.poses if keep_trace else None,
-                                      record_path=out.record if keep_trace else None)  # fmt: skip
+                                      poses_path=out.poses if write else None,
+                                      record_path=out.record if write else None)  # fmt: skip
     else:
         episode.run(scenario.run.steps, after=_after_step(scenario.run, step_done))
     step_s = np.array(episode.plan_s)
@@ -310,10 +315,10 @@ def _after_step(run, on_step: Callable[[], None] | None):
     return after
 
 
-def _run_seed_job(scenario: Scenario, seed_and_keep: tuple[int, bool]) -> dict[str, Any]:
+def _run_seed_job(scenario: Scenario, unit: tuple[int, bool, bool]) -> dict[str, Any]:
     """Worker entry point (module level so that a process pool can pickle it)."""
-    seed, keep_trace = seed_and_keep
-    return run_seed(scenario, seed, keep_trace=keep_trace)
+    seed, keep_trace, write_outputs = unit
+    return run_seed(scenario, seed, keep_trace=keep_trace, write_outputs=write_outputs)
 
 
 def run_scenario(
@@ -324,6 +329,7 @@ def run_scenario(
     setup: Setup | None = None,
     results: ResultsFile | None = None,
     backend: Backend | None = None,
+    outputs_of_first_seed: bool | None = None,
 ) -> dict[str, Any]:
     """Run every seed of ``scenario`` and return the run summary (docs/cli.md).
 
@@ -333,7 +339,8 @@ def run_scenario(
     keep the scenario's seed order whatever the number of jobs, and are the same with any
     number of jobs. The summary holds ``"first_seed"`` (the first seed's full result,
     with ``wait_count`` and, if ``keep_trace_of_first_seed``, ``trace``); it is not part
-    of the JSON summary, see :func:`summary_json`.
+    of the JSON summary, see :func:`summary_json`. The first seed writes the pose log and
+    recording when ``outputs_of_first_seed`` (default: ``keep_trace_of_first_seed``).
 
     With ``results`` (a results file of :func:`results_config`) each seed's result is
     appended as it finishes, and seeds already in it are read back instead of run; the
@@ -352,9 +359,12 @@ def run_scenario(
     if setup is None:
         setup = prepare(scenario)
     show = progress and sys.stderr.isatty()
-    keep = [keep_trace_of_first_seed and i == 0 for i in range(len(seeds))]
-    # A seed whose trace is kept runs again (traces are not stored in the file).
-    done = {i: result for i, result in already_done(results, seeds).items() if not keep[i]}
+    if outputs_of_first_seed is None:
+        outputs_of_first_seed = keep_trace_of_first_seed
+    keep = [(keep_trace_of_first_seed and i == 0, outputs_of_first_seed and i == 0)
+            for i in range(len(seeds))]  # fmt: skip
+    # A seed that keeps its trace or writes files runs again (neither is in the file).
+    done = {i: r for i, r in already_done(results, seeds).items() if not any(keep[i])}
     todo = [i for i in range(len(seeds)) if i not in done]
     todo_seeds, todo_keep = [seeds[i] for i in todo], [keep[i] for i in todo]
     on_result = None if results is None else functools.partial(_append_seed, results)
@@ -399,13 +409,12 @@ def _run_sequential(scenario, seeds, keep, setup, show, on_result=None) -> list[
         bar = tqdm(total=len(seeds) * scenario.run.steps, unit="step", file=sys.stderr)
     results = []
     try:
-        for seed, keep_trace in zip(seeds, keep, strict=True):
+        for seed, (keep_trace, write_outputs) in zip(seeds, keep, strict=True):
             if bar is not None:
                 bar.set_description(f"seed {seed}")
             on_step = None if bar is None else bar.update
-            results.append(
-                run_seed(scenario, seed, setup=setup, keep_trace=keep_trace, on_step=on_step)
-            )
+            results.append(run_seed(scenario, seed, setup=setup, keep_trace=keep_trace,
+                                    on_step=on_step, write_outputs=write_outputs))  # fmt: skip
             if on_result is not None:
                 on_result(results[-1])
     finally:
@@ -419,7 +428,8 @@ def _run_parallel(scenario, seeds, keep, jobs, show, on_result=None,
     job = functools.partial(_run_seed_job, scenario)
     each = None if on_result is None else (lambda i, result: on_result(result))
     where = "Ray" if backend is not None and backend.kind == "ray" else f"{jobs} processes"
-    return map_units(job, list(zip(seeds, keep, strict=True)), jobs, progress=show, unit="seed",
+    units = [(seed, *kept) for seed, kept in zip(seeds, keep, strict=True)]
+    return map_units(job, units, jobs, progress=show, unit="seed",
                      desc=f"{len(seeds)} seeds on {where}", on_result=each,
                      backend=backend or Backend())  # fmt: skip
 

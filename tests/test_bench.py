@@ -154,3 +154,15 @@ def test_large_suite_runs_both_maps_at_every_count_each_in_its_own_process(tmp_p
     assert all(r["steps"] == 5 and r["peak_rss_mb"] > 0 for r in rows)
     assert all(r["planner_ms_first_step"] > 0 and r["heuristic_s"] >= 0 for r in rows)
     assert "first step" in capsys.readouterr().out
+
+
+def test_memory_suite_reads_resident_memory_along_grid_and_physical_runs(tmp_path, capsys):
+    out = tmp_path / "memory.json"
+    args = ["--agents", "4", "--memory-steps", "1001", "--cpu", "-1", "--json", str(out)]
+    assert cli.main(["bench", "--suite", "memory", *args]) == 0
+    rows = json.loads(out.read_text())["memory"]
+    assert [r["case"] for r in rows] == ["memory, grid", "memory, physical"]
+    for r in rows:
+        assert list(r["rss_mb"]) == ["1000", "1001"] and min(r["rss_mb"].values()) > 0
+        assert r["last_over_first"] == pytest.approx(r["rss_mb"]["1001"] / r["rss_mb"]["1000"])
+    assert "VmRSS MB after 1,000" in capsys.readouterr().out

@@ -326,6 +326,24 @@ def test_outputs_need_keep_trace(tmp_path):
     assert (tmp_path / "p.npz").is_file() and (tmp_path / "r.rrd").is_file()
 
 
+def test_outputs_without_a_trace_keep_no_grid_history(tmp_path, monkeypatch):
+    # A pose log alone does not need the grid's past states: memory stays flat.
+    from sjrl import runner
+
+    kept = []
+    episode = runner._episode
+
+    def recording(*args, keep_history=False, **kwargs):
+        kept.append(keep_history)
+        return episode(*args, keep_history=keep_history, **kwargs)
+
+    monkeypatch.setattr(runner, "_episode", recording)
+    s = scenario(agents=3, steps=4, base=tmp_path, output={"poses": "p.npz"})
+    summary = run_scenario(s, jobs=1, outputs_of_first_seed=True)
+    assert (tmp_path / "p.npz").is_file()
+    assert kept and not any(kept) and "trace" not in summary["first_seed"]
+
+
 # 8. Merged forward motion ------------------------------------------------------------------
 
 

@@ -516,6 +516,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="continue from NAME.state.pt if it exists",
     )
+    _add_set(p, "e.g. train.shield=nvcs, train.skip=false, planner.guidance=expert")
     _add_ray(p, "rollout and scoring run", cpus="[train] workers", table="train")
     _add_quiet(p, "no progress bar and no closing lines")
     p.set_defaults(func=cmd_train)
@@ -842,9 +843,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from sjrl.scenario import load_scenario
+    from sjrl.scenario import load_scenario, parse_setting
 
-    scenario = load_scenario(args.scenario)
+    settings = [parse_setting(text) for text in args.set]
+    scenario = load_scenario(args.scenario).with_settings(settings)
     if args.method:
         scenario = dataclasses.replace(
             scenario, train=dataclasses.replace(scenario.train, method=args.method)

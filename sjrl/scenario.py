@@ -581,6 +581,7 @@ class TrainSpec:
     scoring_seeds: int = 2  # serl, sjrl, cmaes: seeds that score each guidance graph
     warmup: int | None = None  # sjrl: agent warm-up iterations; None: a third of them
     shield: str = "causal_pibt"  # sarl: the planner the agent policy acts within
+    skip: bool = True  # sarl, sjrl: the agent network's skip connections (off: ablation)
     reward: str = "shared"  # sarl, sjrl: "shared" (the seed's, + 5x5 mean) or "own"
     workers: int = 1  # processes for an iteration's rollouts and scoring runs
     backend: str = "local"  # where they run: "local" processes or "ray" tasks (sjrl.pool)
@@ -598,6 +599,12 @@ class TrainSpec:
                 table="train",
                 key="shield",
             )
+        if not isinstance(self.skip, bool):
+            raise ScenarioError(f"must be true or false, got {_show(self.skip)}",
+                                table="train", key="skip")  # fmt: skip
+        if not self.skip and self.method not in ("sarl", "sjrl"):
+            raise ScenarioError(f"only sarl and sjrl train without skip connections, not "
+                                f"{self.method}", table="train", key="skip")  # fmt: skip
         for key in ("iterations", "rollout_steps", "rollouts", "popsize", "scoring_seeds",
                     "workers"):  # fmt: skip
             _positive_int(getattr(self, key), "train", key)

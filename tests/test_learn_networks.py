@@ -275,3 +275,20 @@ def test_config_rebuilds_the_same_architecture():
         for other in (dict(net.config, comm_rounds=1), dict(net.config, widths=[16, 32, 64])):
             with pytest.raises(RuntimeError, match="Missing key|Unexpected key|size mismatch"):
                 cls(**other).load_state_dict(net.state_dict(), strict=True)
+
+
+def test_without_skip_connections_the_candidates_do_not_reach_the_output():
+    obs, cand, index, valid, mask = random_batch(n=5, k=2, seed=5)
+    other = torch.rand_like(cand)
+    for cls, extra in ((AgentNet, (mask,)), (ActionNet, (mask[:, :4],)), (CriticNet, ())):
+        with torch.no_grad():
+            plain = cls(skip=False).eval()
+            assert plain.config["skip"] is False and cls(**plain.config).body.skip is False
+            assert torch.equal(plain(obs, cand, index, valid, *extra),
+                               plain(obs, other, index, valid, *extra))  # fmt: skip
+            skipped = cls().eval()
+            assert "skip" not in skipped.config  # absent means on (older checkpoints)
+            a = skipped(obs, cand, index, valid, *extra)
+            b = skipped(obs, other, index, valid, *extra)
+            finite = torch.isfinite(a)
+            assert not torch.equal(a[finite], b[finite])

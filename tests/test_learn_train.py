@@ -490,3 +490,37 @@ def test_eval_under_one_graph(sarl, capsys, tmp_path):
     assert under_doc["curves"]["serl"][0]["gain_over_norl"] == {"mean": 0.0, "sem": 0.0}
     assert cli.main(["eval", str(scen), "--graph", str(tmp_path), "--quiet"]) == 2
     assert f"--graph: not a checkpoint: {tmp_path}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("method", ["sarl", "sjrl"])
+def test_skip_connections_off_and_expert_initial_guidance_train_and_load(tmp_path, method):
+    # The seed paper's ablations: skip connections off, guidance starting from the expert's.
+    path = tmp_path / "t.toml"
+    path.write_text(SCENARIO.format(method=method) + "warmup = 1\nskip = false\n"
+                    '[planner]\nguidance = "expert"\n')  # fmt: skip
+    out = tmp_path / "a"
+    train(load_scenario(path), out, progress=False)
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["actor_config"]["skip"] is False and meta["guidance_init"] == "expert"
+    graph, policy = load_trained(out, generate("warehouse:rows=1,cols=2"), "r2")
+    assert policy.actor.body.skip is False
+    if method == "sjrl":  # one warm-up and one joint iteration from the expert's graph
+        assert graph is not None and np.isfinite(graph[graph < np.inf]).all()
+
+
+def test_skip_must_be_a_boolean_for_an_agent_policy(tmp_path, capsys):
+    cases = (('skip = "no"\n', "must be true or false"),
+             ("skip = false\n", "only sarl and sjrl train without skip"))  # fmt: skip
+    for extra, message in cases:
+        path = tmp_path / "t.toml"
+        path.write_text(SCENARIO.format(method="serl") + extra)
+        assert cli.main(["train", str(path), "--out", str(tmp_path / "x")]) == 2
+        assert message in capsys.readouterr().err
+
+
+def test_train_takes_scenario_settings(tmp_path):
+    out = tmp_path / "s"
+    assert cli.main(["train", str(write(tmp_path)), "--set", "train.shield=nvcs",
+                     "--set", "train.iterations=1", "--out", str(out), "--quiet"]) == 0  # fmt: skip
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["shield"] == "nvcs" and meta["iterations"] == 1

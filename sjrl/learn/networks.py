@@ -10,7 +10,9 @@
    itself and its neighbours (``nbr_index``/``nbr_valid`` from
    :func:`sjrl.learn.obs.neighbours`), residual, layer norm. The agent always attends to
    itself, so no row of the attention is empty and padding entries get weight exactly 0;
-4. skip connection 2: the candidate features are concatenated again;
+4. skip connection 2: the candidate features are concatenated again (``skip=False``, the
+   seed paper's ablation, leaves out both skip connections: the network then sees the
+   observation and its neighbours only);
 5. an MLP head to ``outputs`` logits (5 candidates E, S, W, N, stay; or 4 primitive actions
    FW, CR, CCR, W for the NACS ablation), invalid entries set to ``-inf``. A row whose mask
    has no valid entry (cannot happen for candidates: stay is always valid) is returned
@@ -128,7 +130,8 @@ class Communication(nn.Module):
 
 
 class AgentBody(nn.Module):
-    """CNN, skip connection 1, communication, skip connection 2: ``[..., N, feature + 5]``."""
+    """CNN, skip connection 1, communication, skip connection 2: ``[..., N, feature + 5]``
+    (``[..., N, feature]`` without the skip connections)."""
 
     def __init__(
         self,
@@ -138,12 +141,15 @@ class AgentBody(nn.Module):
         comm_rounds: int = 1,
         heads: int = 4,
         widths: tuple[int, int, int] = CONV_WIDTHS,
+        skip: bool = True,
     ):
         super().__init__()
+        self.skip = skip
+        extra = NUM_CANDIDATES if skip else 0
         self.encoder = Encoder(view, channels, feature, tuple(widths))
-        self.skip1 = nn.Sequential(_layer(nn.Linear(feature + NUM_CANDIDATES, feature)), nn.ReLU())
+        self.skip1 = nn.Sequential(_layer(nn.Linear(feature + extra, feature)), nn.ReLU())
         self.comm = nn.ModuleList(Communication(feature, heads) for _ in range(comm_rounds))
-        self.out_dim = feature + NUM_CANDIDATES
+        self.out_dim = feature + extra
 
     def forward(
         self,
@@ -152,10 +158,11 @@ class AgentBody(nn.Module):
         nbr_index: torch.Tensor,
         nbr_valid: torch.Tensor,
     ) -> torch.Tensor:
-        h = self.skip1(torch.cat([self.encoder(obs), cand], dim=-1))
+        h = self.encoder(obs)
+        h = self.skip1(torch.cat([h, cand], dim=-1) if self.skip else h)
         for layer in self.comm:
             h = layer(h, nbr_index, nbr_valid)
-        return torch.cat([h, cand], dim=-1)
+        return torch.cat([h, cand], dim=-1) if self.skip else h
 
 
 class AgentNet(nn.Module):
@@ -174,13 +181,16 @@ class AgentNet(nn.Module):
         heads: int = 4,
         channels: int = NUM_CHANNELS,
         widths: tuple[int, int, int] = CONV_WIDTHS,
+        skip: bool = True,
     ):
         super().__init__()
         self.config = dict(
             view=view, outputs=outputs, feature=feature, hidden=hidden,
             comm_rounds=comm_rounds, heads=heads, channels=channels, widths=list(widths),
         )  # fmt: skip
-        self.body = AgentBody(view, channels, feature, comm_rounds, heads, widths)
+        if not skip:  # absent means on: checkpoints from before the ablation load unchanged
+            self.config["skip"] = False
+        self.body = AgentBody(view, channels, feature, comm_rounds, heads, widths, skip)
         self.head = nn.Sequential(
             _layer(nn.Linear(self.body.out_dim, hidden)),
             nn.ReLU(),
@@ -223,13 +233,16 @@ class CriticNet(nn.Module):
         heads: int = 4,
         channels: int = NUM_CHANNELS,
         widths: tuple[int, int, int] = CONV_WIDTHS,
+        skip: bool = True,
     ):
         super().__init__()
         self.config = dict(
             view=view, feature=feature, hidden=hidden, comm_rounds=comm_rounds,
             heads=heads, channels=channels, widths=list(widths),
         )  # fmt: skip
-        self.body = AgentBody(view, channels, feature, comm_rounds, heads, widths)
+        if not skip:
+            self.config["skip"] = False
+        self.body = AgentBody(view, channels, feature, comm_rounds, heads, widths, skip)
         self.head = nn.Sequential(
             _layer(nn.Linear(self.body.out_dim, hidden)),
             nn.ReLU(),

@@ -11,8 +11,11 @@ decisions this is the progress from decision to decision), plus the mean reward 
 agents in its 5x5 view (``[train] reward = "own"`` leaves that out). Advantages by
 decision-point GAE, then a PPO update (lr, clip 0.2, GAE lambda 0.95, gamma 0.99, max
 grad norm 1, target KL 0.02).
-The guidance graph stays uniform (the warm-up setting of the seed paper). With
-``[train] shield = "nvcs" | "nacs"`` a naive shield takes Causal PIBT's place (ablation).
+The guidance graph is the scenario's ``[planner] guidance`` when it is ``"expert"``, else
+uniform (the warm-up setting of the seed paper); SJRL warms up under it and its guidance
+network starts from it (ablation: expert against uniform initialisation). With
+``[train] shield = "nvcs" | "nacs"`` a naive shield takes Causal PIBT's place, and
+``[train] skip = false`` drops the agent network's skip connections (ablations).
 With ``[train] backend = "ray"`` the rollouts and scoring runs of ``workers`` are Ray
 tasks instead of processes (sjrl.pool).
 """
@@ -38,7 +41,7 @@ from sjrl.kinematics import get_model
 from sjrl.learn import checkpoint as ckpt
 from sjrl.learn import imitation
 from sjrl.learn.cmaes import evaluate_guidance, optimise_guidance
-from sjrl.learn.networks import GuidanceNet, as_tensors, valid_edges
+from sjrl.learn.networks import CriticNet, GuidanceNet, as_tensors, valid_edges
 from sjrl.learn.obs import OBS_LAYOUT, neighbours, pad_neighbours
 from sjrl.learn.policy import AgentPolicy, policy_class
 from sjrl.learn.ppo import (
@@ -281,11 +284,24 @@ def _meta(scenario: Scenario, map_: Map, method: str, extra: dict) -> dict[str, 
     }
 
 
+def initial_guidance(scenario: Scenario) -> str:
+    """The graph training starts from: ``"expert"`` when the scenario's ``[planner]
+    guidance`` is, else ``"uniform"``."""
+    return "expert" if scenario.planner.guidance == "expert" else "uniform"
+
+
+def _new_policy(spec, map_: Map) -> AgentPolicy:
+    """An untrained agent policy on ``map_`` for ``[train]``'s shield, with or without
+    skip connections."""
+    kind = policy_class(spec.shield)
+    return kind(map_, kind.network(skip=spec.skip), CriticNet(skip=spec.skip))
+
+
 def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, Any]:
     spec = scenario.train
     model, agents, steps = scenario.model, scenario.agents.count, spec.rollout_steps
-    w = resolve("uniform", map_)
-    policy = policy_class(spec.shield)(map_)
+    w = resolve(initial_guidance(scenario), map_)
+    policy = _new_policy(spec, map_)
     config = PPOConfig(lr=spec.lr, rollout_steps=steps)
     optimizer = make_optimizer(list(policy.actor.parameters()) + list(policy.critic.parameters()),
                                config)  # fmt: skip
@@ -314,7 +330,7 @@ def _train_sarl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     final = log.rows[-1] if log.rows else {}
     meta = _meta(scenario, map_, "sarl", {
         "actor_config": policy.actor.config, "shield": spec.shield, "ppo": config.to_dict(),
-        "iterations": iterations, "final": final,
+        "guidance_init": initial_guidance(scenario), "iterations": iterations, "final": final,
     })  # fmt: skip
     ckpt.save(out, ckpt.Checkpoint(meta, policy.actor.state_dict(), policy.critic.state_dict()))
     return {"method": "sarl", "out": str(out), "log": log.rows}
@@ -364,8 +380,8 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     as in SARL."""
     spec = scenario.train
     model, agents, steps = scenario.model, scenario.agents.count, spec.rollout_steps
-    uniform_w = resolve("uniform", map_)
-    policy = AgentPolicy(map_)
+    initial_w = resolve(initial_guidance(scenario), map_)
+    policy = _new_policy(spec, map_)
     config = PPOConfig(lr=spec.lr, rollout_steps=steps)
     agent_opt = make_optimizer(
         list(policy.actor.parameters()) + list(policy.critic.parameters()), config
@@ -392,7 +408,7 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     with worker_map(spec.workers, spec.pool) as map_fn:
         for it in range(start_it, iterations):
             t0 = time.perf_counter()
-            w = uniform_w
+            w = initial_w
             guide_metrics: dict[str, float] = {}
             if it >= warmup:
                 samples = [
@@ -422,8 +438,8 @@ def _train_sjrl(scenario, map_, out, iterations, resume, progress) -> dict[str, 
     log.close()
     meta = _meta(scenario, map_, "sjrl", {
         "actor_config": policy.actor.config, "shield": "causal_pibt", "ppo": config.to_dict(),
-        "guidance_ppo": GUIDANCE_PPO.to_dict(), "iterations": iterations,
-        "warmup_iterations": warmup, "final": log.rows[-1],
+        "guidance_ppo": GUIDANCE_PPO.to_dict(), "guidance_init": initial_guidance(scenario),
+        "iterations": iterations, "warmup_iterations": warmup, "final": log.rows[-1],
     })  # fmt: skip
     ckpt.save(out, ckpt.Checkpoint(
         meta, policy.actor.state_dict(), policy.critic.state_dict(), net.state_dict(),
@@ -438,11 +454,7 @@ def _train_cmaes(scenario, map_, out, iterations, resume, progress) -> dict[str,
     state = TrainState(out, "cmaes")
     saved = state.load() if resume else None
     log = TrainLog(out, iterations + 1, progress, saved["log"] if saved else None)  # + start
-    x0 = (
-        str(scenario.planner.guidance)
-        if scenario.planner.guidance in ("uniform", "expert")
-        else "uniform"
-    )
+    x0 = initial_guidance(scenario)
 
     def save(run: dict[str, Any]) -> None:
         state.save(run["history"][-1]["iteration"], run["history"], run=run)
@@ -517,7 +529,7 @@ def _guidance_score(scenario, map_):
 
 def _guidance_net(scenario, map_) -> GuidanceNet:
     net = GuidanceNet(in_channels=3)
-    if scenario.planner.guidance == "expert":
+    if initial_guidance(scenario) == "expert":
         net.from_expert(resolve("expert", map_))
     return net
 

@@ -574,7 +574,9 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="METHOD=PATH",
-        help="use this checkpoint for a method (repeatable)",
+        help="use this checkpoint for a method, or add a curve LABEL=PATH that runs the "
+        "checkpoint in the planner it was trained for (e.g. "
+        "nvcs=models/policies/ablations/small_warehouse-nvcs; repeatable)",
     )
     p.add_argument(
         "--graph",
@@ -583,6 +585,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
         "file or a checkpoint (its graph); learned methods keep their agent policies",
     )
     p.add_argument("--steps", type=int, metavar="T", help="override [run] steps")
+    _add_set(p, "e.g. planner.guidance=expert")
     _add_seed_flags(p, "e.g. --seeds $(seq 5000 5127), seeds no training used")
     p.add_argument("--json", metavar="PATH", help="write the curves as JSON")
     _add_results(p, "point")
@@ -881,9 +884,10 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from sjrl import evaluate
-    from sjrl.scenario import load_scenario
+    from sjrl.scenario import load_scenario, parse_setting
 
-    scenario = load_scenario(args.scenario).with_overrides(
+    settings = [parse_setting(text) for text in args.set]
+    scenario = load_scenario(args.scenario).with_settings(settings).with_overrides(
         steps=args.steps, seeds=_seeds(args), window=args.window, warmup=args.warmup,
         stop_on_gridlock=args.stop_on_gridlock, jobs=args.jobs, **_ray_overrides(args),
     )  # fmt: skip
@@ -896,7 +900,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     for item in args.checkpoint:
         method, sep, path = item.partition("=")
         if not sep or not path:
-            raise UsageError(f"--checkpoint: expected METHOD=PATH, got {item!r}")
+            raise UsageError(f"--checkpoint: expected METHOD=PATH or LABEL=PATH, got {item!r}")
         explicit[method] = Path(path)
     agents = tuple(args.agents) if args.agents else evaluate.DEFAULT_AGENTS
     if min(agents) < 1:

@@ -8,6 +8,10 @@ the scenario's own agent count. Every method runs the same seeds (the same start
 tasks), so each learned method's gain over NORL is also given paired: the mean and
 standard error of its per-seed differences, which say whether a gain is established.
 
+Besides the methods, any checkpoint can join under a label of its own (``--checkpoint
+LABEL=PATH``, e.g. the ablations' ``nvcs=models/policies/ablations/small_warehouse-nvcs``):
+it runs in the planner it was trained for (:func:`checkpoint_planner`).
+
 Under ``sjrl eval --graph G`` every method runs on one graph G (the scenario's
 ``[planner] guidance`` with ``checkpoint_graph = false``): NORL is then G alone and each
 learned method its agent policy on G, which splits a method's gain into its graph's part
@@ -29,7 +33,7 @@ import sjrl
 from sjrl.errors import ScenarioError
 from sjrl.grid import load_map
 from sjrl.pool import LOCAL, Backend, map_units
-from sjrl.registry import EVAL_METHODS, LEARNED_PLANNERS
+from sjrl.registry import CHECKPOINT_PLANNERS, EVAL_METHODS, LEARNED_PLANNERS
 from sjrl.results import ResultsFile, already_done, appender
 from sjrl.scenario import PLACEMENT_KEYS, Scenario
 
@@ -63,11 +67,33 @@ def under_graph(scenario: Scenario) -> Scenario:
     return dataclasses.replace(scenario, planner=planner)
 
 
+def checkpoint_planner(checkpoint: Path) -> str:
+    """The planner a checkpoint's policy runs in: the naive shield it was trained within
+    (nvcs, nacs) for the shield ablation, else its method."""
+    meta_path = Path(f"{checkpoint}.json")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ScenarioError(f"--checkpoint: cannot read {meta_path} ({err})") from None
+    shield = meta.get("shield", "causal_pibt")
+    return shield if shield in CHECKPOINT_PLANNERS else meta.get("method", "")
+
+
+def planner_of(method: str, checkpoint: Path | None) -> str:
+    """The planner of a curve: causal_pibt for norl, a learned method's own planner, the
+    checkpoint's for any other label."""
+    if method == "norl":
+        return "causal_pibt"
+    if method in EVAL_METHODS or checkpoint is None:
+        return method
+    return checkpoint_planner(checkpoint)
+
+
 def variant(scenario: Scenario, method: str, agents: int, checkpoint: Path | None) -> Scenario:
     """The scenario for one method and agent count (grid execution, no output files)."""
     planner = dataclasses.replace(
         scenario.planner,
-        name="causal_pibt" if method == "norl" else method,
+        name=planner_of(method, checkpoint),
         checkpoint=None if method == "norl" else checkpoint,
     )
     return dataclasses.replace(
@@ -180,6 +206,7 @@ def run_eval(
         "seeds": list(scenario.run.seeds),
         "window": scenario.run.window,
         "checkpoints": {m: None if c is None else str(c) for m, c in methods.items()},
+        "planners": {m: planner_of(m, c) for m, c in methods.items()},
         # None: each method on its checkpoint's graph (NORL on the scenario's guidance).
         "graph": None if scenario.planner.checkpoint_graph else str(scenario.planner.guidance),
         "skipped_agents": [n for n in agent_counts if n > free],
@@ -285,6 +312,7 @@ def choose_methods(
 
     Without ``requested``, every method that has a checkpoint for this map and model (in
     ``folder`` or ``explicit``) joins NORL; a requested method without one is an error.
+    An ``explicit`` label that is no method is a curve of its own, after the methods.
     """
     found = {**find_checkpoints(folder, scenario), **explicit}
     chosen: dict[str, Path | None] = {}
@@ -303,4 +331,11 @@ def choose_methods(
             )
         else:
             skipped.append(method)
+    for label, checkpoint in explicit.items():
+        if label not in EVAL_METHODS:
+            planner = checkpoint_planner(checkpoint)
+            if planner not in CHECKPOINT_PLANNERS:
+                raise ScenarioError(f"--checkpoint {label}: {checkpoint} is no agent or guidance "
+                                    f"checkpoint (method {planner!r})")  # fmt: skip
+            chosen[label] = checkpoint
     return chosen, skipped

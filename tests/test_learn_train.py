@@ -524,3 +524,24 @@ def test_train_takes_scenario_settings(tmp_path):
                      "--set", "train.iterations=1", "--out", str(out), "--quiet"]) == 0  # fmt: skip
     meta = json.loads(out.with_suffix(".json").read_text())
     assert meta["shield"] == "nvcs" and meta["iterations"] == 1
+
+
+def test_eval_adds_a_labelled_curve_in_the_planner_its_checkpoint_was_trained_for(
+    sarl, capsys, tmp_path
+):
+    path = tmp_path / "t.toml"
+    path.write_text(SCENARIO.format(method="sarl") + 'shield = "nacs"\n')
+    out = tmp_path / "nacs-policy"
+    train(load_scenario(path), out, progress=False)
+    doc_path = tmp_path / "e.json"
+    args = ["eval", str(write(tmp_path)), "--methods", "norl", "--agents", "4", "--steps", "6",
+            "--checkpoint", f"shielded={out}", "--checkpoint", f"vertices={sarl['out']}",
+            "--json", str(doc_path), "--quiet"]  # fmt: skip
+    assert cli.main(args) == 0
+    document = json.loads(doc_path.read_text())
+    assert list(document["curves"]) == ["norl", "shielded", "vertices"]
+    assert document["planners"] == {"norl": "causal_pibt", "shielded": "nacs", "vertices": "sarl"}
+    assert "gain_over_norl" in document["curves"]["shielded"][0]
+    missing = ["eval", str(write(tmp_path)), "--checkpoint", f"x={tmp_path / 'none'}"]
+    assert cli.main(missing) == 2
+    assert "--checkpoint: cannot read" in capsys.readouterr().err

@@ -256,12 +256,19 @@ def test_shipped_scenarios_are_self_contained():
         "quickstart", "warehouse", "sortation", "random", "empty",
         "physics_quickstart", "compare_quickstart", "warehouse_physics",
     }  # fmt: skip
+    shipped_maps = ROOT / "sjrl" / "maps"
     for f in files:
         assert "shared" not in f.read_text(), f  # must run on a fresh machine
         s = load_scenario(f)
-        assert s.map.file is None and s.map.generator, f
-        if s.execution.mode == "grid" and f.stem in ("warehouse", "sortation", "random", "empty"):
+        # A generated map, or one that ships with the package.
+        assert s.map.generator or s.map.file.parent == shipped_maps, f
+        if s.execution.mode == "grid" and f.stem in PAPER_SCENARIOS:
             assert (s.agents.count, s.run.steps) == (256, 512), f  # the paper's setting
+    assert {f.stem for f in files} >= set(PAPER_SCENARIOS)
+
+
+# One scenario per map family of the seed paper (and random.toml, a generated Random-20).
+PAPER_SCENARIOS = ("warehouse", "sortation", "paris", "empty", "random_10", "random_20", "random")
 
 
 # Throughput gate -------------------------------------------------------------------------

@@ -70,7 +70,7 @@ def under_graph(scenario: Scenario) -> Scenario:
 def checkpoint_planner(checkpoint: Path) -> str:
     """The planner a checkpoint's policy runs in: the naive shield it was trained within
     (nvcs, nacs) for the shield ablation, else its method."""
-    meta_path = Path(f"{checkpoint}.json")
+    meta_path = Path(checkpoint).with_suffix(".json")  # NAME, NAME.pt or NAME.json
     try:
         meta = json.loads(meta_path.read_text())
     except (OSError, json.JSONDecodeError) as err:

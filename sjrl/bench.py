@@ -96,7 +96,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--steady-online", type=int, default=0, metavar="PERIOD",
-        help="run the steady suite with online guidance of this period (default 0: off)",
+        help="run the steady suite with online guidance from waits of this period "
+        "(default 0: off)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--steady-flow", type=int, default=0, metavar="PERIOD",
+        help="run the steady suite with online guidance from planned contraflow of this "
+        "period (default 0: off)",
     )  # fmt: skip
     parser.add_argument(
         "--steady-restart", type=int, default=0, metavar="K",
@@ -346,7 +352,9 @@ PAPER_MAPS = ("warehouse_small", "sortation_small", "Paris_1_256_small", "empty-
 def steady_suite(args) -> list[dict]:
     """Every planner on ``--steady-maps`` (the six paper maps) for ``--steady-steps``
     timesteps over ``--steady-seeds`` seeds: does the throughput hold?"""
-    online = OnlineGuidance(args.steady_online) if args.steady_online else None
+    online = None
+    if args.steady_online or args.steady_flow:
+        online = OnlineGuidance(period=args.steady_online, flow_period=args.steady_flow)
     rows = []
     for map_name in args.steady_maps:
         map_ = find_map(map_name, args.maps)
@@ -364,6 +372,7 @@ def steady_suite(args) -> list[dict]:
                 "steps": args.steady_steps,
                 "seeds": args.steady_seeds,
                 "online_guidance": args.steady_online,
+                "flow_guidance": args.steady_flow,
                 "restart_after": args.steady_restart,
                 **{key: _mean_std([r[key] for r in runs]) for key in STEADY_FIGURES},
                 "verdicts": [r["verdict"] for r in runs],

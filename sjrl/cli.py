@@ -186,6 +186,20 @@ def _add_overrides(g: argparse._ArgumentGroup) -> None:
         "online_guidance_weight; default 10)",
     )
     g.add_argument(
+        "--flow-guidance",
+        type=int,
+        metavar="PERIOD",
+        help="every PERIOD timesteps make edges dearer that agents plan to travel the other "
+        "way ([planner] flow_guidance; default 0: off)",
+    )
+    g.add_argument(
+        "--flow-guidance-weight",
+        type=float,
+        metavar="C",
+        help="cost added per agent planning an edge's reverse move ([planner] "
+        "flow_guidance_weight; default 5)",
+    )
+    g.add_argument(
         "--restart-after",
         type=int,
         metavar="K",

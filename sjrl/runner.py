@@ -434,6 +434,12 @@ def _run_parallel(scenario, seeds, keep, jobs, show, on_result=None,
                      backend=backend or Backend())  # fmt: skip
 
 
+# The [planner] keys that make a planner hold over long runs (sjrl.planners.online and
+# the random restarts of sjrl.planners.base), recorded with every summary.
+PLANNER_OPTIONS = ("online_guidance", "online_guidance_weight", "flow_guidance",
+                   "flow_guidance_weight", "restart_after")  # fmt: skip
+
+
 def describe(scenario: Scenario, setup: Setup) -> dict[str, Any]:
     """The configuration part of a run summary (everything but the measured figures)."""
     m = setup.map
@@ -449,6 +455,7 @@ def describe(scenario: Scenario, setup: Setup) -> dict[str, Any]:
         "free_cells": m.num_vertices,
         "model": scenario.model,
         "planner": scenario.planner.name,
+        "planner_options": {key: getattr(scenario.planner, key) for key in PLANNER_OPTIONS},
         "guidance": setup.guidance_source,
         "guidance_digest": cost_digest(setup.guidance),
         "tasks": str(scenario.agents.problem or scenario.agents.tasks),

@@ -24,6 +24,7 @@ from sjrl.errors import ParamError, ProblemError, ScenarioError
 from sjrl.grid import GENERATOR_NAMES, shipped_maps
 from sjrl.lorr import read_header
 from sjrl.physics.params import DisturbanceParams, RobotParams, level
+from sjrl.planners.online import DEFAULT_FLOW_WEIGHT as FLOW_WEIGHT
 from sjrl.planners.online import DEFAULT_WEIGHT as ONLINE_WEIGHT
 from sjrl.planners.online import OnlineGuidance
 from sjrl.planners.plugin import is_known, is_plugin, planner_models, planner_names
@@ -337,9 +338,12 @@ class PlannerSpec:
     # takes only its agent policy, e.g. to run one method's agent on another's graph.
     checkpoint_graph: bool = True
     # Online guidance (sjrl.planners.online): every this many timesteps the graph adapts
-    # to the congestion met (0: never, the seed's fixed graph), by this much per agent.
+    # to the waits met (0: never, the seed's fixed graph), by this much per waiting agent;
+    # and (flow) to the contraflow the agents' paths plan, by this much per agent.
     online_guidance: int = 0
     online_guidance_weight: float = ONLINE_WEIGHT
+    flow_guidance: int = 0
+    flow_guidance_weight: float = FLOW_WEIGHT
     # Random restarts: an agent stuck on its vertex this many timesteps ranks its
     # candidates at random (0: never, the seed's algorithms).
     restart_after: int = 0
@@ -368,10 +372,11 @@ class PlannerSpec:
                 table="planner",
                 key="checkpoint_graph",
             )
-        for key in ("online_guidance", "restart_after"):
+        for key in ("online_guidance", "flow_guidance", "restart_after"):
             _non_negative_int(getattr(self, key), "planner", key, " (0: off)")
-        _numbers({"online_guidance_weight": self.online_guidance_weight}, "planner")
-        for key in ("online_guidance", "restart_after"):
+        _numbers({"online_guidance_weight": self.online_guidance_weight,
+                  "flow_guidance_weight": self.flow_guidance_weight}, "planner")  # fmt: skip
+        for key in ("online_guidance", "flow_guidance", "restart_after"):
             if is_plugin(self.name) and getattr(self, key):
                 raise ScenarioError(f"must be 0 for a plug-in planner, got {getattr(self, key)}",
                                     table="planner", key=key)  # fmt: skip
@@ -397,9 +402,10 @@ class PlannerSpec:
     @property
     def online(self) -> OnlineGuidance | None:
         """The planner's online guidance settings, or None when it is off."""
-        if not self.online_guidance:
+        if not (self.online_guidance or self.flow_guidance):
             return None
-        return OnlineGuidance(self.online_guidance, float(self.online_guidance_weight))
+        return OnlineGuidance(self.online_guidance, float(self.online_guidance_weight),
+                              self.flow_guidance, float(self.flow_guidance_weight))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -823,6 +829,8 @@ FLAG_KEYS: dict[str, tuple[str, str]] = {
     "checkpoint": ("planner", "checkpoint"),
     "online_guidance": ("planner", "online_guidance"),
     "online_guidance_weight": ("planner", "online_guidance_weight"),
+    "flow_guidance": ("planner", "flow_guidance"),
+    "flow_guidance_weight": ("planner", "flow_guidance_weight"),
     "restart_after": ("planner", "restart_after"),
     "steps": ("run", "steps"),
     "seeds": ("run", "seeds"),

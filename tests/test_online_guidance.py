@@ -156,3 +156,83 @@ def test_random_restarts_are_reproducible_and_off_by_default():
         trace(0) == Episode.start(m, "r2", 12, 3, "causal_pibt", table, w).run(60).world.to_trace()
     )
     assert trace(4) != trace(0)
+
+
+# Online guidance from planned flow ----------------------------------------------------
+
+# A one-lane corridor between two rooms: agents crossing it in both directions meet
+# head-on.
+LANE = """
+...@@@@@@...
+............
+...@@@@@@...
+"""
+
+
+def test_contraflow_counts_the_planned_moves_against_each_edge():
+    from sjrl.planners.online import FLOW_HORIZON, OPPOSITE, contraflow
+
+    m = Map.from_text(LANE)
+    w = resolve("uniform", m)
+    ep = Episode.start(m, "r2", 2, 0, "causal_pibt", HeuristicTable(m, w, True), w)
+    world = ep.world
+    # Agent 0 at the lane's west end heading east, agent 1 at its east end heading west.
+    west, east = m.vertex(1, 2), m.vertex(1, 9)
+    world.pos[:] = [west, east]
+    world.ori[:] = [0, 2]
+    world.goal[:] = [m.vertex(1, 11), m.vertex(1, 0)]
+    flow = contraflow(world, ep.planner)
+    # An edge's figure is the moves planned along its reverse: the eastward edges of the
+    # lane carry agent 1's westward path, the westward edges agent 0's eastward one.
+    for col in range(3, 9):
+        v = m.vertex(1, col)
+        assert flow[v, 0] == 1.0 and flow[v, 2] == 1.0  # E edge: 1 west; W edge: 0 east
+        assert flow[v, 1] == flow[v, 3] == 0.0  # nobody plans north or south there
+    assert (flow >= 0).all() and flow.sum() <= 2 * FLOW_HORIZON
+    assert (flow[m.nbr < 0] == 0).all()
+    assert OPPOSITE.tolist() == [2, 3, 0, 1]
+
+
+def test_flow_guidance_updates_from_the_first_timestep_and_combines_with_waits():
+    ep = episode(OnlineGuidance(period=10, weight=2.0, flow_period=4, flow_weight=3.0))
+    base = ep.planner.guidance.copy()
+    ep.step()  # timestep 0: the flow term, from the paths planned at the start
+    adapter = ep.planner.adapter
+    assert adapter.updates == 1 and adapter.flow.any()
+    assert np.array_equal(adapter.congestion, np.zeros_like(adapter.congestion))
+    expected = base.copy()
+    expected[:, :4] += 3.0 * adapter.flow
+    assert np.array_equal(ep.planner.guidance, expected)
+    ep.run(10)  # timesteps 1..10: flow at 4 and 8, both at... waits at 10
+    assert adapter.updates == 4  # 0, 4, 8 (flow) and 10 (waits)
+    nbr = ep.world.map.nbr
+    into = np.where(nbr >= 0, adapter.congestion[np.maximum(nbr, 0)], 0.0)
+    expected = base.copy()
+    expected[:, :4] += 2.0 * into + 3.0 * adapter.flow
+    assert np.array_equal(ep.planner.guidance, expected)
+    a = episode(OnlineGuidance(flow_period=4)).run(60).world.to_trace()
+    assert a == episode(OnlineGuidance(flow_period=4)).run(60).world.to_trace()
+    assert a != episode(None).run(60).world.to_trace()
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [dict(period=0), dict(period=0, flow_period=-1), dict(flow_period=2, flow_weight=-1.0),
+     dict(period=3, flow_period=1.5)],
+)  # fmt: skip
+def test_bad_flow_settings_are_refused(settings):
+    with pytest.raises(ValueError, match="online guidance"):
+        OnlineGuidance(**settings)
+
+
+def test_flow_guidance_key_and_flag(tmp_path, capsys):
+    summary = tmp_path / "s.json"
+    code = cli.main(["run", "--map", "empty:12x12", "--agents", "20", "--steps", "40",
+                     "--num-seeds", "1", "--flow-guidance", "8", "--flow-guidance-weight", "2",
+                     "--json", str(summary), "-q"])  # fmt: skip
+    assert code == 0
+    options = json.loads(summary.read_text())["planner_options"]
+    assert options["flow_guidance"] == 8 and options["flow_guidance_weight"] == 2.0
+    assert options["online_guidance"] == options["restart_after"] == 0
+    assert cli.main(["run", "--flow-guidance", "-1"]) == 2
+    assert "--flow-guidance: must be a non-negative integer (0: off)" in capsys.readouterr().err

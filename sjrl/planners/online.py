@@ -133,28 +133,28 @@ def contraflow(world, planner) -> np.ndarray:
     ``FLOW_HORIZON`` moves) run along it the other way, from its target into v; 0 where
     there is no edge."""
     rows = planner.heuristic.rows(world.goal)
-    h = rows.table[rows.row]  # [N, S]: each agent's goal row
-    if rows.levels is not None:
-        h = rows.levels[h]
     nbr = world.map.nbr
     moves = np.zeros(nbr.shape, dtype=np.float64)
-    _trace_paths(world.pos, world.ori, planner.rotates, h, planner.guidance, nbr,
-                 FLOW_HORIZON, moves)  # fmt: skip
+    _trace_paths(world.pos, world.ori, planner.rotates, rows.table, rows.row, rows.levels,
+                 planner.guidance, nbr, FLOW_HORIZON, moves)  # fmt: skip
     safe = np.maximum(nbr, 0)
     return np.where(nbr >= 0, moves[safe, OPPOSITE[None, :]], 0.0)
 
 
 @njit(cache=True)
-def _trace_paths(pos, ori, rotates, h, w, nbr, horizon, moves):
-    """Add each agent's next ``horizon`` moves along its cost-to-go row ``h[i]`` (the
-    cheapest successor state at each step, rotations included) to ``moves[v, d]``."""
+def _trace_paths(pos, ori, rotates, table, row, levels, w, nbr, horizon, moves):
+    """Add each agent's next ``horizon`` moves along its goal's cost-to-go row (the
+    cheapest successor state at each step, rotations included) to ``moves[v, d]``; the
+    rows are ``table[row[i]]``, uint16 edge counts read through ``levels`` or float32
+    costs (``levels`` None), as :class:`sjrl.guidance.CostRows` holds them."""
     for i in range(pos.size):
+        r = row[i]
         v, o = pos[i], ori[i] if rotates else 0
         left = horizon
         for _ in range(3 * horizon):  # a move needs at most two rotations before it
             if left == 0:
                 break
-            here = h[i, 4 * v + o] if rotates else h[i, v]
+            here = _cost(table, levels, r, 4 * v + o if rotates else v)
             if here <= 0.0 or here == np.inf:
                 break
             best, best_v, best_o = np.inf, -1, -1
@@ -162,12 +162,12 @@ def _trace_paths(pos, ori, rotates, h, w, nbr, horizon, moves):
                 u = nbr[v, d]
                 if u < 0 or (rotates and d != o):
                     continue
-                c = w[v, d] + (h[i, 4 * u + d] if rotates else h[i, u])
+                c = w[v, d] + _cost(table, levels, r, 4 * u + d if rotates else u)
                 if c < best:
                     best, best_v, best_o = c, u, d
             if rotates:
                 for turn in (1, 3):
-                    c = w[v, 4] + h[i, 4 * v + (o + turn) % 4]
+                    c = w[v, 4] + _cost(table, levels, r, 4 * v + (o + turn) % 4)
                     if c < best:
                         best, best_v, best_o = c, v, (o + turn) % 4
             if best_v < 0:
@@ -176,3 +176,10 @@ def _trace_paths(pos, ori, rotates, h, w, nbr, horizon, moves):
                 moves[v, best_o] += 1.0
                 left -= 1
             v, o = best_v, best_o
+
+
+@njit(cache=True)
+def _cost(table, levels, r, state):
+    if levels is None:  # numba compiles only the branch the argument types allow
+        return np.float64(table[r, state])
+    return np.float64(levels[table[r, state]])

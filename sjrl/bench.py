@@ -95,6 +95,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--steady-seeds", type=_positive_int, default=4, help="seeds in the steady suite"
     )
     parser.add_argument(
+        "--steady-first-seed", type=int, default=0, metavar="S",
+        help="the steady suite's first seed (seeds S..S+steady-seeds-1; default 0): report "
+        "options on seeds that no screen used",
+    )  # fmt: skip
+    parser.add_argument(
         "--steady-online", type=int, default=0, metavar="PERIOD",
         help="run the steady suite with online guidance from waits of this period "
         "(default 0: off)",
@@ -294,15 +299,16 @@ def _large_case(unit) -> dict:
     return {"case": "causal_pibt (r2), on-demand tables", **r}
 
 
-def _seed_runs(map_, tables, planner, model, guidance, agents, steps, seeds, **options):
-    """``timed_run`` on seeds 0..seeds-1, sharing one heuristic table per state graph
-    (with or without orientations) in ``tables``."""
+def _seed_runs(map_, tables, planner, model, guidance, agents, steps, seeds, first_seed=0,
+               **options):  # fmt: skip
+    """``timed_run`` on seeds first_seed..first_seed+seeds-1, sharing one heuristic table
+    per state graph (with or without orientations) in ``tables``."""
     rotates = get_model(model).rotates
     if rotates not in tables:
         tables[rotates] = HeuristicTable(map_, resolve(guidance, map_), rotations=rotates)
     return [
         timed_run(map_, model, planner, agents, steps, seed, guidance, tables[rotates], **options)
-        for seed in range(seeds)
+        for seed in range(first_seed, first_seed + seeds)
     ]
 
 
@@ -361,8 +367,8 @@ def steady_suite(args) -> list[dict]:
         tables = {}
         for planner, model in _steady_pairs(args.steady_pairs):
             runs = _seed_runs(map_, tables, planner, model, "uniform", args.agents,
-                              args.steady_steps, args.steady_seeds, online=online,
-                              restart_after=args.steady_restart)  # fmt: skip
+                              args.steady_steps, args.steady_seeds, args.steady_first_seed,
+                              online=online, restart_after=args.steady_restart)  # fmt: skip
             row = {
                 "case": "steady state",
                 "map": map_.name,
@@ -371,6 +377,7 @@ def steady_suite(args) -> list[dict]:
                 "agents": args.agents,
                 "steps": args.steady_steps,
                 "seeds": args.steady_seeds,
+                "first_seed": args.steady_first_seed,
                 "online_guidance": args.steady_online,
                 "flow_guidance": args.steady_flow,
                 "restart_after": args.steady_restart,

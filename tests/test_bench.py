@@ -166,3 +166,25 @@ def test_memory_suite_reads_resident_memory_along_grid_and_physical_runs(tmp_pat
         assert list(r["rss_mb"]) == ["1000", "1001"] and min(r["rss_mb"].values()) > 0
         assert r["last_over_first"] == pytest.approx(r["rss_mb"]["1001"] / r["rss_mb"]["1000"])
     assert "VmRSS MB after 1,000" in capsys.readouterr().out
+
+
+def test_steady_suite_options_and_first_seed_reach_every_run(tmp_path, capsys, monkeypatch):
+    seen, timed_run = [], bench.timed_run
+
+    def spy(*args, **options):
+        if "online" in options:  # the suite's runs (the warm-up passes none)
+            seen.append((args[5], options["online"], options["restart_after"]))
+        return timed_run(*args, **options)
+
+    monkeypatch.setattr(bench, "timed_run", spy)
+    out = tmp_path / "s.json"
+    code = cli.main(["bench", "--suite", "steady", "--steady-maps", "empty:10x10",
+                     "--steady-steps", "40", "--steady-seeds", "2", "--steady-first-seed", "7",
+                     "--steady-pairs", "r2:causal_pibt", "--steady-flow", "8",
+                     "--steady-restart", "4", "--agents", "12", "--cpu", "-1",
+                     "--json", str(out), "-q"])  # fmt: skip
+    assert code == 0
+    assert [s for s, _, _ in seen] == [7, 8]
+    assert all(o.flow_period == 8 and o.period == 0 and r == 4 for _, o, r in seen)
+    row = json.loads(out.read_text())["steady"][0]
+    assert (row["first_seed"], row["flow_guidance"], row["online_guidance"]) == (7, 8, 0)

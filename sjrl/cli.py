@@ -197,7 +197,7 @@ def _add_overrides(g: argparse._ArgumentGroup) -> None:
         type=float,
         metavar="C",
         help="cost added per agent planning an edge's reverse move ([planner] "
-        "flow_guidance_weight; default 5)",
+        "flow_guidance_weight; default 2.5)",
     )
     g.add_argument(
         "--restart-after",

@@ -38,7 +38,8 @@ from numba import njit
 from sjrl.guidance import HeuristicTable, compile_search
 
 DEFAULT_WEIGHT = 10.0  # per agent waiting per timestep
-DEFAULT_FLOW_WEIGHT = 5.0  # per agent planning the reverse move
+# Per agent planning the reverse move (BENCHMARKS.md: 5 and 10 let Paris decay).
+DEFAULT_FLOW_WEIGHT = 2.5
 # How many moves ahead an agent's planned path counts in the flow estimate.
 FLOW_HORIZON = 32
 # The share of the previous congestion estimate kept at each update. Without memory

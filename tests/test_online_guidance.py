@@ -101,21 +101,32 @@ def test_rows_refreshed_on_demand_plan_as_a_table_rebuilt_at_each_update(monkeyp
     assert lazy.world.to_trace() == whole.world.to_trace()
 
 
-@pytest.mark.parametrize(("period", "weight"), [(0, 1.0), (-3, 1.0), (4, -1.0)])
-def test_bad_settings_are_refused(period, weight):
+@pytest.mark.parametrize(
+    "settings",
+    [dict(period=0), dict(period=-3), dict(period=4, weight=-1.0), dict(flow_period=-1),
+     dict(flow_period=2, flow_weight=-1.0), dict(period=3, flow_period=1.5)],
+)  # fmt: skip
+def test_bad_settings_are_refused(settings):
     with pytest.raises(ValueError, match="online guidance"):
-        OnlineGuidance(period, weight)
+        OnlineGuidance(**settings)
 
 
-def test_scenario_key_and_flag(tmp_path, capsys):
+@pytest.mark.parametrize(
+    ("flags", "options"),
+    [(["--online-guidance", "16", "--restart-after", "8"],
+      {"online_guidance": 16, "restart_after": 8, "flow_guidance": 0}),
+     (["--flow-guidance", "8", "--flow-guidance-weight", "2"],
+      {"flow_guidance": 8, "flow_guidance_weight": 2.0, "online_guidance": 0})],
+)  # fmt: skip
+def test_scenario_keys_and_flags(tmp_path, capsys, flags, options):
     summary = tmp_path / "s.json"
-    code = cli.main(["run", "--map", "empty:12x12", "--agents", "20", "--steps", "64",
-                     "--num-seeds", "1", "--online-guidance", "16", "--restart-after", "8",
-                     "--json", str(summary), "-q"])  # fmt: skip
+    code = cli.main(["run", "--map", "empty:12x12", "--agents", "20", "--steps", "40",
+                     "--num-seeds", "1", *flags, "--json", str(summary), "-q"])  # fmt: skip
     assert code == 0
-    assert json.loads(summary.read_text())["steps"] == 64
-    assert cli.main(["run", "--online-guidance", "-1"]) == 2
-    assert "--online-guidance: must be a non-negative integer (0: off)" in capsys.readouterr().err
+    recorded = json.loads(summary.read_text())["planner_options"]
+    assert {key: recorded[key] for key in options} == options
+    assert cli.main(["run", flags[0], "-1"]) == 2
+    assert f"{flags[0]}: must be a non-negative integer (0: off)" in capsys.readouterr().err
 
 
 # Random restarts ---------------------------------------------------------------------
@@ -213,26 +224,3 @@ def test_flow_guidance_updates_from_the_first_timestep_and_combines_with_waits()
     a = episode(OnlineGuidance(flow_period=4)).run(60).world.to_trace()
     assert a == episode(OnlineGuidance(flow_period=4)).run(60).world.to_trace()
     assert a != episode(None).run(60).world.to_trace()
-
-
-@pytest.mark.parametrize(
-    "settings",
-    [dict(period=0), dict(period=0, flow_period=-1), dict(flow_period=2, flow_weight=-1.0),
-     dict(period=3, flow_period=1.5)],
-)  # fmt: skip
-def test_bad_flow_settings_are_refused(settings):
-    with pytest.raises(ValueError, match="online guidance"):
-        OnlineGuidance(**settings)
-
-
-def test_flow_guidance_key_and_flag(tmp_path, capsys):
-    summary = tmp_path / "s.json"
-    code = cli.main(["run", "--map", "empty:12x12", "--agents", "20", "--steps", "40",
-                     "--num-seeds", "1", "--flow-guidance", "8", "--flow-guidance-weight", "2",
-                     "--json", str(summary), "-q"])  # fmt: skip
-    assert code == 0
-    options = json.loads(summary.read_text())["planner_options"]
-    assert options["flow_guidance"] == 8 and options["flow_guidance_weight"] == 2.0
-    assert options["online_guidance"] == options["restart_after"] == 0
-    assert cli.main(["run", "--flow-guidance", "-1"]) == 2
-    assert "--flow-guidance: must be a non-negative integer (0: off)" in capsys.readouterr().err

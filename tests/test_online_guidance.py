@@ -11,7 +11,14 @@ from sjrl import cli
 from sjrl.episode import Episode
 from sjrl.grid import Map
 from sjrl.guidance import HeuristicTable, resolve
-from sjrl.planners.online import MEMORY, GuidanceAdapter, OnlineGuidance
+from sjrl.planners.online import (
+    FLOW_HORIZON,
+    MEMORY,
+    OPPOSITE,
+    GuidanceAdapter,
+    OnlineGuidance,
+    contraflow,
+)
 
 # A corridor with a side room: 12 agents crowd it, so some wait every timestep.
 CORRIDOR = """
@@ -181,8 +188,6 @@ LANE = """
 
 
 def test_contraflow_counts_the_planned_moves_against_each_edge():
-    from sjrl.planners.online import FLOW_HORIZON, OPPOSITE, contraflow
-
     m = Map.from_text(LANE)
     w = resolve("uniform", m)
     ep = Episode.start(m, "r2", 2, 0, "causal_pibt", HeuristicTable(m, w, True), w)
@@ -214,7 +219,7 @@ def test_flow_guidance_updates_from_the_first_timestep_and_combines_with_waits()
     expected = base.copy()
     expected[:, :4] += 3.0 * adapter.flow
     assert np.array_equal(ep.planner.guidance, expected)
-    ep.run(10)  # timesteps 1..10: flow at 4 and 8, both at... waits at 10
+    ep.run(10)  # timesteps 1..10: the flow term at 4 and 8, the waits term at 10
     assert adapter.updates == 4  # 0, 4, 8 (flow) and 10 (waits)
     nbr = ep.world.map.nbr
     into = np.where(nbr >= 0, adapter.congestion[np.maximum(nbr, 0)], 0.0)

@@ -12,6 +12,12 @@ Suites, each printing a table and optionally adding to one JSON file:
   table), heuristic seconds and peak memory;
 - ``throughput``: mean and std over seeds of every planner/model pair with uniform and
   expert guidance on warehouse_small and sortation_small;
+- ``steady``: ``--steady-pairs`` (default every pair of the throughput table; learned
+  planners too, each map with its checkpoint from ``--steady-checkpoints``) on the six
+  paper maps at ``--agents`` for ``--steady-steps`` (10,000) timesteps over
+  ``--steady-seeds`` seeds, with the online guidance and restarts of the ``--steady-*``
+  options: first-512 mean, steady state, decay, verdicts and planner time (does the
+  throughput hold?);
 - ``learning``: agent-policy inference per timestep at ``--agents`` on warehouse_small
   (observations and network, one thread), and the training rollout speed and PPO update
   time of ``sjrl train`` on the small training warehouse (32 agents x 64 steps);
@@ -53,10 +59,13 @@ import numpy as np
 from sjrl import grid
 from sjrl.episode import Episode
 from sjrl.errors import GuidanceError, UsageError
+from sjrl.evaluate import checkpoints_for
 from sjrl.guidance import HeuristicTable, resolve
 from sjrl.kinematics import get_model
 from sjrl.planners.online import OnlineGuidance
 from sjrl.pool import Backend, in_fresh_process, map_units
+from sjrl.registry import LEARNED_PLANNERS, PLANNERS
+from sjrl.runner import resolve_guidance
 from sjrl.timecourse import DEFAULT_WINDOW, time_course, world_record
 
 TRAIN_MAP = "warehouse:rows=2,cols=4"  # scenarios/train_small_warehouse.toml's map
@@ -115,7 +124,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument(
         "--steady-pairs", nargs="+", metavar="MODEL:PLANNER",
-        help="model and planner pairs of the steady suite (default: every pair)",
+        help="model and planner pairs of the steady suite (default: every pair of the "
+        "throughput suite); a learned planner (e.g. r2:serl) runs on each map with that map's "
+        "checkpoint in --steady-checkpoints, and maps without one are skipped",
+    )  # fmt: skip
+    parser.add_argument(
+        "--steady-checkpoints", type=Path, default=Path("models/policies"), metavar="DIR",
+        help="where the steady suite's learned planners find their checkpoints, by map "
+        "content and model (default: models/policies)",
     )  # fmt: skip
     parser.add_argument(
         "--steady-maps", nargs="+", default=list(PAPER_MAPS), metavar="MAP",
@@ -198,16 +214,18 @@ def find_map(name: str, maps_dir: Path | None) -> grid.Map:
 
 
 def timed_run(map_, model, planner_name, agents, steps, seed=0, guidance="uniform", table=None,
-              window=DEFAULT_WINDOW, online=None, restart_after=0):  # fmt: skip
-    """Run one episode (with ``online`` guidance and random restarts after
-    ``restart_after`` timesteps, if given); planner and world-step times
-    are measured separately, and its time course (sjrl.timecourse) is read with
+              window=DEFAULT_WINDOW, online=None, restart_after=0, policy=None):  # fmt: skip
+    """Run one episode (with ``online`` guidance, random restarts after ``restart_after``
+    timesteps and a learned planner's agent ``policy``, if given); ``guidance`` names a
+    graph as ``[planner] guidance`` does (a checkpoint's too). Planner and world-step
+    times are measured separately, and the time course (sjrl.timecourse) is read with
     ``window``."""
-    w = resolve(guidance, map_)
+    w = resolve_guidance(guidance, map_, model)
     if table is None:
         table = HeuristicTable(map_, w, rotations=get_model(model).rotates)
-    episode = Episode.start(map_, model, agents, seed, planner_name, table, w, online=online,
-                            restart_after=restart_after, keep_history=False)  # fmt: skip
+    episode = Episode.start(map_, model, agents, seed, planner_name, table, w, policy,
+                            online=online, restart_after=restart_after,
+                            keep_history=False)  # fmt: skip
     episode.run(steps)
     plan_s, step_s = np.array(episode.plan_s), np.array(episode.world_s)
     goals, moved, last_goal_t = world_record(episode.world)
@@ -216,7 +234,7 @@ def timed_run(map_, model, planner_name, agents, steps, seed=0, guidance="unifor
         "map": map_.name,
         "model": model,
         "planner": planner_name,
-        "guidance": guidance,
+        "guidance": str(guidance),
         "agents": agents,
         "steps": steps,
         "seed": seed,
@@ -302,12 +320,14 @@ def _large_case(unit) -> dict:
 def _seed_runs(map_, tables, planner, model, guidance, agents, steps, seeds, first_seed=0,
                **options):  # fmt: skip
     """``timed_run`` on seeds first_seed..first_seed+seeds-1, sharing one heuristic table
-    per state graph (with or without orientations) in ``tables``."""
+    per graph and state graph (with or without orientations) in ``tables``."""
     rotates = get_model(model).rotates
-    if rotates not in tables:
-        tables[rotates] = HeuristicTable(map_, resolve(guidance, map_), rotations=rotates)
+    key = (str(guidance), rotates)
+    if key not in tables:
+        w = resolve_guidance(guidance, map_, model)
+        tables[key] = HeuristicTable(map_, w, rotations=rotates)
     return [
-        timed_run(map_, model, planner, agents, steps, seed, guidance, tables[rotates], **options)
+        timed_run(map_, model, planner, agents, steps, seed, guidance, tables[key], **options)
         for seed in range(first_seed, first_seed + seeds)
     ]
 
@@ -366,14 +386,27 @@ def steady_suite(args) -> list[dict]:
         map_ = find_map(map_name, args.maps)
         tables = {}
         for planner, model in _steady_pairs(args.steady_pairs):
-            runs = _seed_runs(map_, tables, planner, model, "uniform", args.agents,
+            guidance, policy = "uniform", None
+            if planner in LEARNED_PLANNERS:
+                checkpoint = checkpoints_for(args.steady_checkpoints, map_.digest(), model)
+                if planner not in checkpoint:
+                    print(f"  {map_.name:18} {planner:12} {model:9} no checkpoint in "
+                          f"{args.steady_checkpoints}: skipped", flush=True)  # fmt: skip
+                    continue
+                from sjrl.learn.policy import load_trained  # torch only for learned planners
+
+                guidance = checkpoint[planner]
+                policy = load_trained(guidance, map_, model)[1]
+            runs = _seed_runs(map_, tables, planner, model, guidance, args.agents,
                               args.steady_steps, args.steady_seeds, args.steady_first_seed,
-                              online=online, restart_after=args.steady_restart)  # fmt: skip
+                              online=online, restart_after=args.steady_restart,
+                              policy=policy)  # fmt: skip
             row = {
                 "case": "steady state",
                 "map": map_.name,
                 "planner": planner,
                 "model": model,
+                "guidance": str(guidance),
                 "agents": args.agents,
                 "steps": args.steady_steps,
                 "seeds": args.steady_seeds,
@@ -395,15 +428,18 @@ def steady_suite(args) -> list[dict]:
 
 
 def _steady_pairs(texts: list[str] | None) -> list[tuple[str, str]]:
-    """``--steady-pairs MODEL:PLANNER ...`` as (planner, model) pairs; default every pair."""
+    """``--steady-pairs MODEL:PLANNER ...`` as (planner, model) pairs: those of the
+    throughput table and the learned planners with each model they plan for; default the
+    throughput table's."""
     if not texts:
         return list(PAIRS)
+    valid = [*PAIRS, *((p, m) for p in LEARNED_PLANNERS for m in PLANNERS[p])]
     pairs = []
     for text in texts:
         model, _, planner = text.partition(":")
-        if (planner, model) not in PAIRS:
+        if (planner, model) not in valid:
             raise UsageError(f"--steady-pairs: {text!r} is not one of "
-                             f"{', '.join(f'{m}:{p}' for p, m in PAIRS)}")  # fmt: skip
+                             f"{', '.join(f'{m}:{p}' for p, m in valid)}")  # fmt: skip
         pairs.append((planner, model))
     return pairs
 

@@ -45,7 +45,12 @@ POINT_FIGURES = ("throughput", "steady_throughput", "decay_ratio", "stuck_agents
 
 def find_checkpoints(folder: Path, scenario: Scenario) -> dict[str, Path]:
     """Checkpoints in ``folder`` trained for the scenario's map (by content) and model."""
-    digest = load_map(scenario.map.spec()).digest()
+    return checkpoints_for(folder, load_map(scenario.map.spec()).digest(), scenario.model)
+
+
+def checkpoints_for(folder: Path, digest: str, model: str) -> dict[str, Path]:
+    """Per learned method, the first checkpoint (by name) in ``folder`` trained for the
+    map of this digest and for ``model``."""
     found: dict[str, Path] = {}
     for meta_path in sorted(Path(folder).glob("*.json")):
         try:
@@ -53,7 +58,7 @@ def find_checkpoints(folder: Path, scenario: Scenario) -> dict[str, Path]:
         except (OSError, json.JSONDecodeError):
             continue
         method = meta.get("method")
-        if (meta.get("map_digest"), meta.get("model")) == (digest, scenario.model) and (
+        if (meta.get("map_digest"), meta.get("model")) == (digest, model) and (
             method in LEARNED_PLANNERS and method not in found
         ):
             found[method] = meta_path.with_suffix("")

@@ -80,10 +80,10 @@ def test_headroom_suite_refuses_bad_counts(capsys):
     assert "900 agents do not fit" in capsys.readouterr().err
 
 
-def _checkpoint(tmp_path, map_, graph):
+def _checkpoint(tmp_path, map_, graph, method=None):
     from sjrl.learn import checkpoint
 
-    meta = {"map": map_.name, "map_digest": map_.digest(), "model": "r2"}
+    meta = {"map": map_.name, "map_digest": map_.digest(), "model": "r2", "method": method}
     stem = tmp_path / "graph"
     checkpoint.save(stem, checkpoint.Checkpoint(meta, guidance=graph))
     return str(stem)
@@ -188,3 +188,38 @@ def test_steady_suite_options_and_first_seed_reach_every_run(tmp_path, capsys, m
     assert all(o.flow_period == 8 and o.period == 0 and r == 4 for _, o, r in seen)
     row = json.loads(out.read_text())["steady"][0]
     assert (row["first_seed"], row["flow_guidance"], row["online_guidance"]) == (7, 8, 0)
+
+
+def test_steady_suite_runs_a_learned_planner_with_each_maps_checkpoint(tmp_path, capsys,
+                                                                      monkeypatch):
+    folder = tmp_path / "policies"
+    folder.mkdir()
+    trained = grid.generate("empty:10x10")
+    stem = _checkpoint(folder, trained, guidance.uniform(trained) * 2, method="serl")
+    seen, timed_run = [], bench.timed_run
+
+    def spy(*args, **options):
+        if len(args) > 6:  # the suite's runs (the warm-up names no guidance)
+            seen.append((args[0].name, args[2], args[6]))  # map, planner, guidance
+        return timed_run(*args, **options)
+
+    monkeypatch.setattr(bench, "timed_run", spy)
+    out = tmp_path / "s.json"
+    code = cli.main(["bench", "--suite", "steady", "--steady-maps", "empty:10x10", "empty:8x8",
+                     "--steady-steps", "30", "--steady-seeds", "1", "--agents", "10",
+                     "--steady-pairs", "r2:serl", "r2:causal_pibt", "--steady-checkpoints",
+                     str(folder), "--cpu", "-1", "--json", str(out)])  # fmt: skip
+    assert code == 0
+    rows = json.loads(out.read_text())["steady"]
+    assert [(r["map"], r["planner"], r["guidance"]) for r in rows] == [
+        (trained.name, "serl", stem), (trained.name, "causal_pibt", "uniform"),
+        ("empty-8x8", "causal_pibt", "uniform"),
+    ]  # fmt: skip
+    assert (trained.name, "serl", stem) in [(m, p, str(g)) for m, p, g in seen]
+    assert "empty-8x8" in capsys.readouterr().out.split("no checkpoint in")[0].splitlines()[-1]
+
+
+def test_steady_suite_refuses_an_unknown_pair(capsys):
+    assert cli.main(["bench", "--suite", "steady", "--steady-pairs", "standard:serl"]) == 2
+    err = capsys.readouterr().err
+    assert "'standard:serl' is not one of" in err and "r2:serl" in err

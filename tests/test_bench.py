@@ -190,8 +190,9 @@ def test_steady_suite_options_and_first_seed_reach_every_run(tmp_path, capsys, m
     assert (row["first_seed"], row["flow_guidance"], row["online_guidance"]) == (7, 8, 0)
 
 
-def test_steady_suite_runs_a_learned_planner_with_each_maps_checkpoint(tmp_path, capsys,
-                                                                      monkeypatch):
+def test_steady_suite_runs_a_learned_planner_with_each_maps_checkpoint(
+    tmp_path, capsys, monkeypatch
+):
     folder = tmp_path / "policies"
     folder.mkdir()
     trained = grid.generate("empty:10x10")

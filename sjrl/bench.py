@@ -214,13 +214,15 @@ def find_map(name: str, maps_dir: Path | None) -> grid.Map:
 
 
 def timed_run(map_, model, planner_name, agents, steps, seed=0, guidance="uniform", table=None,
-              window=DEFAULT_WINDOW, online=None, restart_after=0, policy=None):  # fmt: skip
+              window=DEFAULT_WINDOW, online=None, restart_after=0, policy=None,
+              w=None):  # fmt: skip
     """Run one episode (with ``online`` guidance, random restarts after ``restart_after``
     timesteps and a learned planner's agent ``policy``, if given); ``guidance`` names a
-    graph as ``[planner] guidance`` does (a checkpoint's too). Planner and world-step
-    times are measured separately, and the time course (sjrl.timecourse) is read with
-    ``window``."""
-    w = resolve_guidance(guidance, map_, model)
+    graph as ``[planner] guidance`` does (a checkpoint's too), ``w`` is that graph if the
+    caller has read it already. Planner and world-step times are measured separately, and
+    the time course (sjrl.timecourse) is read with ``window``."""
+    if w is None:
+        w = resolve_guidance(guidance, map_, model)
     if table is None:
         table = HeuristicTable(map_, w, rotations=get_model(model).rotates)
     episode = Episode.start(map_, model, agents, seed, planner_name, table, w, policy,
@@ -319,15 +321,17 @@ def _large_case(unit) -> dict:
 
 def _seed_runs(map_, tables, planner, model, guidance, agents, steps, seeds, first_seed=0,
                **options):  # fmt: skip
-    """``timed_run`` on seeds first_seed..first_seed+seeds-1, sharing one heuristic table
-    per graph and state graph (with or without orientations) in ``tables``."""
+    """``timed_run`` on seeds first_seed..first_seed+seeds-1, sharing one graph and its
+    heuristic table per guidance and state graph (with or without orientations) in
+    ``tables``: a checkpoint's graph is read once, not once per seed."""
     rotates = get_model(model).rotates
     key = (str(guidance), rotates)
     if key not in tables:
         w = resolve_guidance(guidance, map_, model)
-        tables[key] = HeuristicTable(map_, w, rotations=rotates)
+        tables[key] = w, HeuristicTable(map_, w, rotations=rotates)
+    w, table = tables[key]
     return [
-        timed_run(map_, model, planner, agents, steps, seed, guidance, tables[key], **options)
+        timed_run(map_, model, planner, agents, steps, seed, guidance, table, w=w, **options)
         for seed in range(first_seed, first_seed + seeds)
     ]
 

@@ -16,8 +16,9 @@ Suites, each printing a table and optionally adding to one JSON file:
   planners too, each map with its checkpoint from ``--steady-checkpoints``) on the six
   paper maps at ``--agents`` for ``--steady-steps`` (10,000) timesteps over
   ``--steady-seeds`` seeds, with the online guidance and restarts of the ``--steady-*``
-  options: first-512 mean, steady state, decay, verdicts and planner time (does the
-  throughput hold?);
+  options: first-512 mean, steady state, decay, late/early (the last fifth's throughput
+  over the second and third tenths', mean and smallest over seeds), verdicts and
+  planner time (does the throughput hold?);
 - ``learning``: agent-policy inference per timestep at ``--agents`` on warehouse_small
   (observations and network, one thread), and the training rollout speed and PPO update
   time of ``sjrl train`` on the small training warehouse (32 agents x 64 steps);
@@ -66,7 +67,7 @@ from sjrl.planners.online import OnlineGuidance
 from sjrl.pool import Backend, in_fresh_process, map_units
 from sjrl.registry import LEARNED_PLANNERS, PLANNERS
 from sjrl.runner import resolve_guidance
-from sjrl.timecourse import DEFAULT_WINDOW, time_course, world_record
+from sjrl.timecourse import DEFAULT_WINDOW, late_over_early, time_course, world_record
 
 TRAIN_MAP = "warehouse:rows=2,cols=4"  # scenarios/train_small_warehouse.toml's map
 # (planner, model) pairs of the throughput table, in the order of the issue.
@@ -248,6 +249,7 @@ def timed_run(map_, model, planner_name, agents, steps, seed=0, guidance="unifor
         "world_ms_per_step": 1e3 * step_s.mean(),
         "heuristic_s": table.build_seconds,
         "first_512": float(goals[:512].mean()),
+        "late_over_early": late_over_early(goals),
         **course.figures(),
     }
 
@@ -419,6 +421,7 @@ def steady_suite(args) -> list[dict]:
                 "flow_guidance": args.steady_flow,
                 "restart_after": args.steady_restart,
                 **{key: _mean_std([r[key] for r in runs]) for key in STEADY_FIGURES},
+                "late_over_early": _late_over_early(runs),
                 "verdicts": [r["verdict"] for r in runs],
                 "verdict_t": [r["verdict_t"] for r in runs],
                 "windows": [r["windows"] for r in runs],
@@ -426,7 +429,8 @@ def steady_suite(args) -> list[dict]:
             rows.append(row)
             print(f"  {map_.name:18} {planner:12} {model:9} first 512 "
                   f"{row['first_512']['mean']:5.2f}  steady {row['steady_throughput']['mean']:5.2f}"
-                  f"  decay {row['decay_ratio']['mean']:4.2f}  {'/'.join(row['verdicts'])}",
+                  f"  decay {row['decay_ratio']['mean']:4.2f}  late/early "
+                  f"{_late_text(row['late_over_early'])}  {'/'.join(row['verdicts'])}",
                   flush=True)  # fmt: skip
     return rows
 
@@ -454,6 +458,17 @@ STEADY_FIGURES = ("first_512", "steady_throughput", "decay_ratio", "stuck_agents
 
 def _mean_std(values: list[float]) -> dict[str, float]:
     return {"mean": float(np.mean(values)), "std": float(np.std(values))}
+
+
+def _late_over_early(runs: list[dict]) -> dict[str, float] | None:
+    """Mean, std and smallest late/early over the seeds that have one (None: no seed has):
+    the issue's target is on the mean, the smallest says whether a seed still decays."""
+    values = [r["late_over_early"] for r in runs if r["late_over_early"] is not None]
+    return {**_mean_std(values), "min": float(min(values))} if values else None
+
+
+def _late_text(figure: dict[str, float] | None) -> str:
+    return "-" if figure is None else f"{figure['mean']:4.2f} (min {figure['min']:4.2f})"
 
 
 def learning_suite(args) -> list[dict]:
@@ -679,6 +694,7 @@ def print_rows(suite: str, rows: list[dict]) -> None:
                 f"{r['map']:18} {r['planner']:12} {r['model']:9} first 512 "
                 f"{r['first_512']['mean']:5.2f}  steady {r['steady_throughput']['mean']:5.2f} ± "
                 f"{r['steady_throughput']['std']:4.2f}  decay {r['decay_ratio']['mean']:4.2f}  "
+                f"late/early {_late_text(r['late_over_early'])}  "
                 f"{r['planner_ms_per_step']['mean']:6.3f} ms/step  {verdicts}"
             )
         elif "seconds" in r:

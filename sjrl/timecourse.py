@@ -120,6 +120,21 @@ def time_course(
     )
 
 
+def late_over_early(goals: np.ndarray) -> float | None:
+    """Throughput of the last fifth of a run over that of its second and third tenths
+    (timesteps 8,001-10,000 over 1,001-3,000 of a 10,000-step run: issue 15's test of
+    whether a long run holds), None when the early span finished no goal. Unlike
+    ``decay``, which compares one window with the best, it averages thousands of
+    timesteps at both ends, so one lucky or unlucky window does not decide it."""
+    goals = np.asarray(goals, dtype=np.float64)
+    steps = goals.size
+    early = goals[steps // 10 : 3 * steps // 10]
+    late = goals[steps - steps // 5 :]
+    if not (early.size and late.size) or early.sum() == 0:
+        return None
+    return float(late.mean() / early.mean())
+
+
 def _verdict(goals: np.ndarray, moved: np.ndarray, window: int) -> tuple[str, int | None]:
     """The harder of the verdicts reached anywhere in the record, with the first timestep
     of its window-long run."""

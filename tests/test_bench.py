@@ -135,6 +135,8 @@ def test_steady_suite_reports_the_time_course_of_every_planner(tmp_path, capsys)
         assert r["first_512"]["mean"] >= 0 and set(r["verdicts"]) <= {"ok", "livelock", "gridlock"}
     causal = rows[0]
     assert causal["steady_throughput"]["mean"] > 0 and causal["verdicts"] == ["ok", "ok"]
+    late = causal["late_over_early"]
+    assert 0 < late["min"] <= late["mean"] and late["std"] >= 0
 
 
 def test_large_suite_runs_both_maps_at_every_count_each_in_its_own_process(tmp_path, capsys):

@@ -11,7 +11,7 @@ from sjrl import cli
 from sjrl.episode import Episode
 from sjrl.grid import Map
 from sjrl.guidance import HeuristicTable, resolve
-from sjrl.timecourse import StallWatch, time_course, world_record
+from sjrl.timecourse import StallWatch, late_over_early, time_course, world_record
 
 
 def course(goals, moved=None, last=(), window=4, warmup=None):
@@ -33,6 +33,22 @@ def test_windows_steady_state_and_decay_by_hand():
 def test_default_warmup_is_half_the_run_and_a_steady_run_does_not_decay():
     c = course([1] * 12, window=4)
     assert c.warmup == 6 and c.steady == 1.0 and c.decay == 1.0
+
+
+def test_late_over_early_compares_the_last_fifth_with_the_second_and_third_tenths():
+    # 20 timesteps: early = timesteps 3..6 (indices 2..5), late = timesteps 17..20.
+    goals = np.zeros(20)
+    goals[2:6] = 2  # early mean 2
+    goals[16:] = [1, 1, 0, 1]  # late mean 0.75
+    goals[[0, 1, 6, 15]] = 9  # outside both spans: no effect
+    assert late_over_early(goals) == pytest.approx(0.375)
+    # 10,000 timesteps: exactly the 8,001-10,000 over 1,001-3,000.
+    goals = np.zeros(10_000)
+    goals[1000:3000], goals[8000:] = 2.0, 1.8
+    goals[999], goals[3000], goals[7999] = 100, 100, 100
+    assert late_over_early(goals) == pytest.approx(0.9)
+    assert late_over_early(np.zeros(100)) is None  # nothing finished early: no ratio
+    assert late_over_early(np.ones(3)) is None  # too short to have both spans
 
 
 def test_stuck_agents_finished_no_goal_in_the_last_window():

@@ -71,6 +71,9 @@ def test_sarl_resume_continues_where_it_stopped(sarl):
     assert [row["iteration"] for row in result["log"]] == [1, 2, 3]
     # The first two rows come from the state file, unchanged.
     assert result["log"][:2] == sarl["result"]["log"][:2]
+    # The metadata records the iterations that ran, not the scenario's 2.
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["iterations"] == meta["train"]["iterations"] == 3
 
 
 def test_sarl_is_deterministic_by_seed(tmp_path, sarl):

@@ -271,6 +271,9 @@ def train(scenario: Scenario, out: Path, iterations: int | None = None, resume: 
 
 
 def _meta(scenario: Scenario, map_: Map, method: str, extra: dict) -> dict[str, Any]:
+    train = scenario.to_dict().get("train")
+    if train is not None and "iterations" in extra:
+        train = {**train, "iterations": extra["iterations"]}  # what ran, --iterations included
     return {
         "method": method,
         "map": map_.name,
@@ -278,7 +281,7 @@ def _meta(scenario: Scenario, map_: Map, method: str, extra: dict) -> dict[str, 
         "model": scenario.model,
         "agents": scenario.agents.count,
         "obs_layout": OBS_LAYOUT,
-        "train": scenario.to_dict().get("train"),
+        "train": train,
         "command": " ".join(["sjrl", *sys.argv[1:]]) if sys.argv else "",
         **extra,
     }

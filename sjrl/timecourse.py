@@ -15,6 +15,9 @@ A mean over the whole run hides a collapse, so every run also reports
   ``verdict_t`` is the first timestep of that window-long run (a gridlock wins over a
   livelock, being the harder stop).
 
+The steady benchmark (``sjrl bench --suite steady``) adds :func:`late_over_early`, the
+last fifth of a run against its second and third tenths.
+
 :class:`StallWatch` detects the verdicts timestep by timestep (``--stop-on-gridlock``
 ends a run with it); :func:`time_course` runs the same watch over a whole record.
 """

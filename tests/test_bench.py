@@ -137,6 +137,10 @@ def test_steady_suite_reports_the_time_course_of_every_planner(tmp_path, capsys)
     assert causal["steady_throughput"]["mean"] > 0 and causal["verdicts"] == ["ok", "ok"]
     late = causal["late_over_early"]
     assert 0 < late["min"] <= late["mean"] and late["std"] >= 0
+    # Seeds without a ratio (no goal in the early span) are left out; none at all: "-".
+    runs = [{"late_over_early": v} for v in (0.8, None, 1.0)]
+    assert bench._late_over_early(runs) == pytest.approx({"mean": 0.9, "std": 0.1, "min": 0.8})
+    assert bench._late_over_early(runs[1:2]) is None and bench._late_text(None) == "-"
 
 
 def test_large_suite_runs_both_maps_at_every_count_each_in_its_own_process(tmp_path, capsys):

@@ -460,11 +460,15 @@ def _mean_std(values: list[float]) -> dict[str, float]:
     return {"mean": float(np.mean(values)), "std": float(np.std(values))}
 
 
-def _late_over_early(runs: list[dict]) -> dict[str, float] | None:
-    """Mean, std and smallest late/early over the seeds that have one (None: no seed has):
-    the issue's target is on the mean, the smallest says whether a seed still decays."""
-    values = [r["late_over_early"] for r in runs if r["late_over_early"] is not None]
-    return {**_mean_std(values), "min": float(min(values))} if values else None
+def _late_over_early(runs: list[dict]) -> dict | None:
+    """Mean, std and smallest late/early over the seeds that have one (None: no seed has),
+    and every seed's (None where it has none, for paired comparisons): the issue's target
+    is on the mean, the smallest says whether a seed still decays."""
+    per_seed = [r["late_over_early"] for r in runs]
+    values = [v for v in per_seed if v is not None]
+    if not values:
+        return None
+    return {**_mean_std(values), "min": float(min(values)), "per_seed": per_seed}
 
 
 def _late_text(figure: dict[str, float] | None) -> str:

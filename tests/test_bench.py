@@ -136,10 +136,13 @@ def test_steady_suite_reports_the_time_course_of_every_planner(tmp_path, capsys)
     causal = rows[0]
     assert causal["steady_throughput"]["mean"] > 0 and causal["verdicts"] == ["ok", "ok"]
     late = causal["late_over_early"]
-    assert 0 < late["min"] <= late["mean"] and late["std"] >= 0
+    assert 0 < late["min"] <= late["mean"] and late["std"] >= 0 and len(late["per_seed"]) == 2
     # Seeds without a ratio (no goal in the early span) are left out; none at all: "-".
     runs = [{"late_over_early": v} for v in (0.8, None, 1.0)]
-    assert bench._late_over_early(runs) == pytest.approx({"mean": 0.9, "std": 0.1, "min": 0.8})
+    assert bench._late_over_early(runs) == {
+        "mean": pytest.approx(0.9), "std": pytest.approx(0.1), "min": 0.8,
+        "per_seed": [0.8, None, 1.0],
+    }  # fmt: skip
     assert bench._late_over_early(runs[1:2]) is None and bench._late_text(None) == "-"
 
 

@@ -427,11 +427,7 @@ def steady_suite(args) -> list[dict]:
                 "windows": [r["windows"] for r in runs],
             }
             rows.append(row)
-            print(f"  {map_.name:18} {planner:12} {model:9} first 512 "
-                  f"{row['first_512']['mean']:5.2f}  steady {row['steady_throughput']['mean']:5.2f}"
-                  f"  decay {row['decay_ratio']['mean']:4.2f}  late/early "
-                  f"{_late_text(row['late_over_early'])}  {'/'.join(row['verdicts'])}",
-                  flush=True)  # fmt: skip
+            print(f"  {_steady_line(row)}", flush=True)
     return rows
 
 
@@ -473,6 +469,17 @@ def _late_over_early(runs: list[dict]) -> dict | None:
 
 def _late_text(figure: dict[str, float] | None) -> str:
     return "-" if figure is None else f"{figure['mean']:4.2f} (min {figure['min']:4.2f})"
+
+
+def _steady_line(r: dict) -> str:
+    """One steady-suite row as a line: as each row is done, and in the closing table."""
+    return (
+        f"{r['map']:18} {r['planner']:12} {r['model']:9} first 512 "
+        f"{r['first_512']['mean']:5.2f}  steady {r['steady_throughput']['mean']:5.2f} ± "
+        f"{r['steady_throughput']['std']:4.2f}  decay {r['decay_ratio']['mean']:4.2f}  "
+        f"late/early {_late_text(r['late_over_early'])}  "
+        f"{r['planner_ms_per_step']['mean']:6.3f} ms/step  {'/'.join(r['verdicts'])}"
+    )
 
 
 def learning_suite(args) -> list[dict]:
@@ -693,14 +700,7 @@ def print_rows(suite: str, rows: list[dict]) -> None:
                 f"{course}; last/{int(first):,} {r['last_over_first']:.3f}  ({r['wall_s']:.0f} s)"
             )
         elif r.get("case") == "steady state":
-            verdicts = "/".join(r["verdicts"])
-            print(
-                f"{r['map']:18} {r['planner']:12} {r['model']:9} first 512 "
-                f"{r['first_512']['mean']:5.2f}  steady {r['steady_throughput']['mean']:5.2f} ± "
-                f"{r['steady_throughput']['std']:4.2f}  decay {r['decay_ratio']['mean']:4.2f}  "
-                f"late/early {_late_text(r['late_over_early'])}  "
-                f"{r['planner_ms_per_step']['mean']:6.3f} ms/step  {verdicts}"
-            )
+            print(_steady_line(r))
         elif "seconds" in r:
             print(
                 f"{r['case']:44} {r['map']:18} {r['guidance']:8} "

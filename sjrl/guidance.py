@@ -688,7 +688,7 @@ def _bucket_rows(pred, cost, turn, width, mask, goals, out, at):  # pragma: no c
     its distance drops leaves an old entry behind, skipped when it is popped because the
     state's distance now lies in an earlier bucket (a state pushed twice into one bucket
     is scanned twice, the second time lowering nothing). Skipping by bucket instead of
-    keeping a done flag per state measured 15-20% faster (warehouse_small, rotations).
+    keeping a done flag per state measured 8-27% faster a row (BENCHMARKS.md, 13th section).
     """
     num, fan = pred.shape
     per_goal = 4 if turn.size else 1

@@ -392,6 +392,21 @@ def test_shipped_map_loads_by_name_with_its_table_figures(name: str) -> None:
     assert np.array_equal(m.stations, by_path.stations)
 
 
+UNTUNED = Path(__file__).resolve().parents[1] / "examples" / "untuned_maps"
+
+
+def test_untuned_maps_load_with_their_readme_figures() -> None:
+    """The maps of the steady suite's unseen-map check load, as the folder's table says."""
+    text = (UNTUNED / "README.md").read_text()
+    rows = re.findall(r"^\| (\S+\.map) \| (\d+)x(\d+) \| ([\d,]+) \|", text, re.MULTILINE)
+    assert sorted(name for name, *_ in rows) == sorted(p.name for p in UNTUNED.glob("*.map"))
+    assert len(rows) == 5
+    for name, height, width, vertices in rows:
+        m = load_map(str(UNTUNED / name))
+        assert (m.height, m.width) == (int(height), int(width))
+        assert m.num_vertices == int(vertices.replace(",", ""))
+
+
 def test_generators_reproduce_benchmark_maps() -> None:
     wh = load_map("warehouse_small")
     gen = warehouse()

@@ -736,20 +736,13 @@ def _bucket_rows(pred, cost, turn, width, mask, goals, out, at):  # pragma: no c
                 if turn.size:  # from (v, o + 1) and (v, o + 3) into u = (v, o), at turn[v]
                     nd = d + turn[u >> 2]
                     q = np.int64(nd * inv) & mask
-                    t = (u & ~3) | ((u + 1) & 3)
-                    if nd < dist[t]:
-                        dist[t] = nd
-                        state[used], below[used] = t, top[q]
-                        top[q] = used
-                        used += 1
-                        pending += 1
-                    t = (u & ~3) | ((u + 3) & 3)
-                    if nd < dist[t]:
-                        dist[t] = nd
-                        state[used], below[used] = t, top[q]
-                        top[q] = used
-                        used += 1
-                        pending += 1
+                    for t in ((u & ~3) | ((u + 1) & 3), (u & ~3) | ((u + 3) & 3)):
+                        if nd < dist[t]:
+                            dist[t] = nd
+                            state[used], below[used] = t, top[q]
+                            top[q] = used
+                            used += 1
+                            pending += 1
             b += 1
         row = out[at[i]]
         for s in range(num):

@@ -63,6 +63,10 @@ _SCRATCH_BYTES = 32 * 2**20
 UNREACHED = np.iinfo(np.uint16).max
 """A uint16 table's entry for a state that cannot reach the goal (read as inf)."""
 
+# How far beyond its agents' states a row searched for them goes (refresh), in edges of
+# the mean cost: the reads of the next timesteps, around the agents, mostly stay inside.
+REACH_EDGES = 6
+
 # Most buckets of the bucket-queue Dijkstra: it needs about (largest / smallest edge cost)
 # of them, and scans every bucket up to the largest distance; costs more uneven than this
 # go to scipy's heap instead.
@@ -257,22 +261,33 @@ class CostRows:
     ``at(states)`` reads ``h[goals[i]][states[i, ...]]`` for every goal i as float32 costs
     (inf where the goal cannot be reached), ``states`` of shape ``[G]`` or ``[G, ...]``.
     Underneath, ``table[row[i]]`` holds goal i's row: float32 costs, or (``levels`` given)
-    uint16 edge counts that ``levels`` turns into costs.
+    uint16 edge counts that ``levels`` turns into costs. Where the table holds rows
+    searched only part of the way (:meth:`HeuristicTable.refresh` with ``states``),
+    ``finish`` completes the rows of the goals given, and a read that meets such a row's
+    inf finishes it first: every read sees whole rows.
     """
 
-    __slots__ = ("table", "row", "levels")
+    __slots__ = ("table", "row", "levels", "finish")
 
-    def __init__(self, table: np.ndarray, row: np.ndarray, levels: np.ndarray | None) -> None:
-        self.table, self.row, self.levels = table, row, levels
+    def __init__(self, table: np.ndarray, row: np.ndarray, levels: np.ndarray | None,
+                 finish=None) -> None:  # fmt: skip
+        self.table, self.row, self.levels, self.finish = table, row, levels, finish
 
     def at(self, states: np.ndarray) -> np.ndarray:
         states = np.asarray(states)
         row = self.row.reshape(self.row.shape + (1,) * max(states.ndim - 1, 0))
         raw = self.table[row, states]
+        if self.finish is not None and raw.size:
+            beyond = np.isinf(raw).reshape(raw.shape[0], -1).any(axis=1)
+            if beyond.any() and self.finish(self.row[beyond]):
+                raw = self.table[row, states]
         return raw if self.levels is None else self.levels[raw]
 
     def costs(self) -> np.ndarray:
-        """The whole ``table`` as float32 costs (a copy where it holds edge counts)."""
+        """The whole ``table`` as float32 costs (a copy where it holds edge counts), the
+        rows of these goals whole."""
+        if self.finish is not None:
+            self.finish(self.row)
         return self.table if self.levels is None else self.levels[self.table]
 
 
@@ -293,12 +308,15 @@ class HeuristicTable:
     :meth:`set_costs` gives the table new edge costs (online guidance): the rows held
     go stale and are served as they are until :meth:`refresh` recomputes them; rows
     computed after it (first asked for) use the new costs at once. Tables are shared
-    between seeds: a planner that changes costs builds its own.
+    between seeds: a planner that changes costs builds its own. Given the agents'
+    states, :meth:`refresh` searches a row only as far as they need (all-goals tables
+    with costs that differ), and finishes it when a read goes beyond.
 
     Attributes: ``map``, ``rotations``, ``unit_cost``, ``num_states`` (S), ``dtype``
     (of the rows held: uint16 or float32),
     ``build_seconds`` (cumulative time spent computing tables, not loading them),
-    ``computed_goals`` (cumulative number of goals computed), ``from_cache`` (the full
+    ``computed_goals`` (cumulative number of goals computed, whole or in part),
+    ``finished_goals`` (how many of them a read finished later), ``from_cache`` (the full
     table was read from ``cache_dir``), ``costs_version`` (how many times the costs were
     set since construction).
     """
@@ -323,12 +341,14 @@ class HeuristicTable:
         self.build_seconds = 0.0
         self.show_progress = sys.stderr.isatty()  # for long computations (_compute)
         self.computed_goals = 0
+        self.finished_goals = 0
         self.from_cache = False
         self.costs_version = 0
         # The costs_version each goal's row was computed for (meaningful while it is held;
         # -1: a lazy table's row not computed yet).
         self._row_version = np.zeros(V, dtype=np.int64)
         self._unfilled = False  # a lazy table with rows not computed yet
+        self._partial = np.zeros(V, dtype=bool)  # rows searched part of the way (refresh)
 
         if self.unit_cost:
             self._w = None
@@ -398,7 +418,8 @@ class HeuristicTable:
         if self._all_goals:
             if self._unfilled:
                 self._fill(goals)
-            return CostRows(self._table, goals, self._levels)
+            finish = self._finish if self._partial.any() else None
+            return CostRows(self._table, goals, self._levels, finish)
         slots = self._make_resident(goals)  # may reallocate the buffer: read it after
         return CostRows(self._buffer, slots, self._levels)
 
@@ -408,6 +429,7 @@ class HeuristicTable:
         if self._all_goals:
             if self._unfilled:
                 self._fill(goals)
+            self._finish(goals)
             row = self._table[int(goals[0])]
         else:
             slot = int(self._make_resident(goals)[0])  # may replace the buffer: read it after
@@ -426,31 +448,59 @@ class HeuristicTable:
         if self._levels is not None and self._uniform_cost != self._levels_cost:
             self._hold_costs()
         self.costs_version += 1
+        if self._partial.any():  # a part row cannot be finished for the old costs: drop it
+            self._row_version[self._partial] = -1
+            self._unfilled = True
+            self._partial[:] = False
 
-    def refresh(self, goals: np.ndarray) -> int:
+    def refresh(self, goals: np.ndarray, states: np.ndarray | None = None) -> int:
         """Recompute the stale rows among ``goals`` for the current costs, and compute a
         lazy table's rows not computed yet (goals not held in on-demand mode are left to
         :meth:`rows`, which computes them for the current costs). Returns how many rows
         were computed. Like :meth:`rows`, this invalidates an on-demand ``table`` handed
-        out before."""
+        out before.
+
+        ``states`` (one per goal: the state of the agent that has it) lets an all-goals
+        table with costs that differ search each row only until its agents' states are
+        final and :data:`REACH_EDGES` edges of the mean cost beyond (about half the
+        states of a row lie farther from the goal than its agent). The rest of the row is
+        left to the first read that goes beyond (:class:`CostRows`), so every read sees
+        the whole row."""
         goals = self._check_goals(goals)
         old = self._row_version[goals] < self.costs_version
         if not old.any():  # the common case, every timestep: keep it cheap
             return 0
         stale = goals[old]
-        if stale.size > 1:
-            stale = np.unique(stale)
         if not self._all_goals:
+            stale = np.unique(stale)
             stale = stale[self._slot_of_goal[stale] >= 0]
-            if not stale.size:
-                return 0
-        if self._all_goals:
+            if stale.size:
+                self._compute(stale, self._slot_of_goal[stale])
+            return int(stale.size)
+        if states is None:
+            stale = np.unique(stale)
             self._compute(stale, stale)
-            if self._unfilled:
-                self._unfilled = bool((self._row_version < 0).any())
-        else:
-            self._compute(stale, self._slot_of_goal[stale])
+        else:  # each goal's agents' states, grouped by goal
+            order = np.argsort(stale, kind="stable")
+            near = np.asarray(states, dtype=np.int32)[old][order]
+            if near.min() < 0 or near.max() >= self.num_states:
+                raise IndexError(f"state out of range [0, {self.num_states})")
+            stale, first = np.unique(stale[order], return_index=True)
+            self._compute(stale, stale, near, np.append(first, near.size))
+        if self._unfilled:
+            self._unfilled = bool((self._row_version < 0).any())
         return int(stale.size)
+
+    def _finish(self, goals: np.ndarray) -> bool:
+        """Search the rows among ``goals`` left part of the way to the end; returns
+        whether there was any."""
+        part = goals[self._partial[goals]]
+        if not part.size:
+            return False
+        part = np.unique(part)
+        self._compute(part, part)
+        self.finished_goals += int(part.size)
+        return True
 
     def _hold_costs(self) -> None:
         """Turn the rows held from edge counts into float32 costs, for good: the costs
@@ -549,6 +599,7 @@ class HeuristicTable:
         real = np.concatenate([cost[pred >= 0], turn])
         least, most = (float(real.min()), float(real.max())) if real.size else (1.0, 1.0)
         self._uniform_cost = least if least == most else None
+        self._reach = REACH_EDGES * (float(real.mean()) if real.size else 1.0)
         # A bucket spans at most the least edge cost, a little less so that rounding
         # cannot let a state of the current bucket lower another of it (see _bucket_rows).
         self._width = least * (1 - 1e-9)
@@ -558,37 +609,49 @@ class HeuristicTable:
             self._bucket_mask = (1 << int(np.ceil(np.log2(ratio + 2)))) - 1
         self._graph = None  # scipy's CSR graph, built when the heap search needs it
 
-    def _compute(self, goals: np.ndarray, at: np.ndarray) -> None:
-        """Fill row ``at[i]`` of the table or slot buffer with ``h[goals[i]]``; a call of
-        :data:`PROGRESS_ROWS` rows or more (a whole table, or the first timestep of
-        thousands of agents, which can take half a minute) draws a progress bar when
+    def _compute(self, goals: np.ndarray, at: np.ndarray, near: np.ndarray | None = None,
+                 first: np.ndarray | None = None) -> None:  # fmt: skip
+        """Fill row ``at[i]`` of the table or slot buffer with ``h[goals[i]]``, as far as
+        the states ``near[first[i]:first[i + 1]]`` need if given (see :meth:`refresh`); a
+        call of :data:`PROGRESS_ROWS` rows or more (a whole table, or the first timestep
+        of thousands of agents, which can take half a minute) draws a progress bar when
         ``show_progress`` (stderr is a terminal)."""
+        if near is None:
+            near, first = np.zeros(0, dtype=np.int32), np.zeros(goals.size + 1, dtype=np.int64)
         if goals.size < PROGRESS_ROWS or not self.show_progress:
-            self._compute_rows(goals, at)
+            self._compute_rows(goals, at, near, first)
             return
         from tqdm import tqdm
 
         with tqdm(total=goals.size, unit="row", desc="heuristic rows", file=sys.stderr,
                   leave=False) as bar:  # fmt: skip
             for a in range(0, goals.size, PROGRESS_CHUNK):
-                self._compute_rows(goals[a : a + PROGRESS_CHUNK], at[a : a + PROGRESS_CHUNK])
-                bar.update(min(PROGRESS_CHUNK, goals.size - a))
+                b = min(a + PROGRESS_CHUNK, goals.size)
+                self._compute_rows(goals[a:b], at[a:b], near[first[a] : first[b]],
+                                   first[a : b + 1] - first[a])  # fmt: skip
+                bar.update(b - a)
 
-    def _compute_rows(self, goals: np.ndarray, at: np.ndarray) -> None:
-        """Fill row ``at[i]`` with ``h[goals[i]]`` by a search of the reversed graph."""
+    def _compute_rows(self, goals: np.ndarray, at: np.ndarray, near: np.ndarray,
+                      first: np.ndarray) -> None:  # fmt: skip
+        """Fill row ``at[i]`` with ``h[goals[i]]`` by a search of the reversed graph (as
+        far as ``near`` needs where the bucket search runs; all-goals tables only)."""
         start = time.perf_counter()
         held = self._table if self._all_goals else self._buffer
         if self._levels is not None and _bfs_rows(self._pred, self.rotations, goals, held, at):
             self._hold_costs()  # a search too long for uint16 counts: float32 from now on
             held = self._table if self._all_goals else self._buffer
+        partial = np.zeros(goals.size, dtype=bool)
         if self._levels is None:  # costs that differ: Dijkstra
             if self._bucket_mask >= 0:
                 _bucket_rows(self._pred, self._pred_cost, self._turn_cost, self._width,
-                             self._bucket_mask, goals, held, at)  # fmt: skip
+                             self._bucket_mask, goals, held, at, near, first.astype(np.int64),
+                             self._reach, partial)  # fmt: skip
             else:
                 rows = np.empty((goals.size, self.num_states), dtype=np.float32)
                 self._heap_rows(goals, rows)
                 held[at] = rows
+        if self._all_goals:
+            self._partial[goals] = partial
         self._row_version[goals] = self.costs_version
         self.build_seconds += time.perf_counter() - start
         self.computed_goals += int(goals.size)
@@ -667,17 +730,24 @@ def compile_search() -> None:
     one = np.zeros((1, 1), dtype=np.float32)
     pred, cost = np.full((1, 1), -1, dtype=np.int32), np.ones((1, 1))
     zero = np.zeros(1, dtype=np.int64)
-    _bucket_rows(pred, cost, np.zeros(0), 1.0, 3, zero, one, zero)
+    _bucket_rows(pred, cost, np.zeros(0), 1.0, 3, zero, one, zero, np.zeros(0, dtype=np.int32),
+                 np.zeros(2, dtype=np.int64), 0.0, np.zeros(1, dtype=bool))  # fmt: skip
     four = np.full((4, 1), -1, dtype=np.int32)  # the four states of one vertex
     for rotations in (False, True):
         _bfs_rows(four, rotations, zero, np.zeros((1, 4), dtype=np.uint16), zero)
 
 
 @njit(cache=True)
-def _bucket_rows(pred, cost, turn, width, mask, goals, out, at):  # pragma: no cover
+def _bucket_rows(pred, cost, turn, width, mask, goals, out, at, targets, first, margin,
+                 partial):  # pragma: no cover  # fmt: skip
     """Dijkstra with a bucket queue (Dinitz): ``out[at[i]]`` = least costs to the states
     of goal vertex ``goals[i]`` (its four ``(v, o)`` with turns, else the vertex) from
     every state, over the edges of the reversed graph (see :func:`_predecessors`).
+
+    Row i with targets (``targets[first[i]:first[i + 1]]``, states) is searched only until
+    every target is final and the buckets reach ``margin`` beyond the farthest of them;
+    the states not final then read inf, and ``partial[i]`` says whether any was left
+    (a row without targets, or whose search ran out first, is whole).
 
     Bucket ``b`` holds states with tentative distance in ``[b, b + 1) * width``. With
     ``width`` below the least edge cost no state of the lowest bucket can lower another
@@ -700,8 +770,15 @@ def _bucket_rows(pred, cost, turn, width, mask, goals, out, at):  # pragma: no c
     below = np.empty(cap, dtype=np.int32)  # the entry under it in its bucket, or -1
     top = np.full(mask + 1, -1, dtype=np.int32)
     inv = 1.0 / width
+    target = np.zeros(num, dtype=np.bool_)
     for i in range(goals.size):
         dist[:] = np.inf
+        left = 0  # targets not final yet
+        for j in range(first[i], first[i + 1]):
+            if not target[targets[j]]:
+                target[targets[j]] = True
+                left += 1
+        last = np.iinfo(np.int64).max  # the last bucket to take, once the targets are final
         used = 0
         for source in range(per_goal * goals[i], per_goal * (goals[i] + 1)):
             dist[source] = 0.0
@@ -710,7 +787,7 @@ def _bucket_rows(pred, cost, turn, width, mask, goals, out, at):  # pragma: no c
             used += 1
         pending = used
         b = 0
-        while pending > 0:
+        while pending > 0 and b <= last:
             # Take bucket b's whole stack: what its states push goes to later buckets.
             e = top[b & mask]
             top[b & mask] = -1
@@ -721,6 +798,11 @@ def _bucket_rows(pred, cost, turn, width, mask, goals, out, at):  # pragma: no c
                 d = dist[u]
                 if np.int64(d * inv) != b:  # an old entry: u was scanned in an earlier bucket
                     continue
+                if target[u]:
+                    target[u] = False
+                    left -= 1
+                    if left == 0:
+                        last = np.int64((d + margin) * inv)
                 for k in range(fan):
                     t = pred[u, k]
                     if t < 0:
@@ -745,8 +827,16 @@ def _bucket_rows(pred, cost, turn, width, mask, goals, out, at):  # pragma: no c
                             pending += 1
             b += 1
         row = out[at[i]]
-        for s in range(num):
-            row[s] = dist[s]
+        partial[i] = pending > 0
+        if pending > 0:  # stopped early: the states of buckets from b on are not final
+            top[:] = -1
+            for s in range(num):
+                row[s] = dist[s] if dist[s] * inv < b else np.inf
+        else:
+            for s in range(num):
+                row[s] = dist[s]
+        for j in range(first[i], first[i + 1]):  # unreachable targets are still marked
+            target[targets[j]] = False
 
 
 @njit(cache=True)

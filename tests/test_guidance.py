@@ -450,6 +450,80 @@ def test_lazy_table_computes_rows_when_first_asked(tmp_path) -> None:
         HeuristicTable(m, w0, rotations=True, lazy=True, cache_dir=tmp_path)
 
 
+def _open_map(side: int = 24) -> Map:
+    # Open enough that a row searched as far as an agent near its goal needs is part of it.
+    rng = np.random.default_rng(3)
+    return Map.from_text("\n".join(
+        "".join("@" if rng.random() < 0.15 else "." for _ in range(side)) for _ in range(side)
+    ))  # fmt: skip
+
+
+@pytest.mark.parametrize("rotations", [True, False])
+def test_rows_searched_as_far_as_their_agents_need_read_as_whole_rows(rotations) -> None:
+    m = _open_map()
+    w = random_costs(m, seed=9)
+    whole = HeuristicTable(m, w, rotations)
+    h = HeuristicTable(m, w, rotations, lazy=True)
+    per = 4 if rotations else 1
+    goals = np.array([5, 5, 40, 300])
+    # Agents next to their goal, except the second one of goal 5, across the map.
+    states = per * np.array([6, m.num_vertices - 1, 41, 301])
+    assert h.refresh(goals, states) == 3
+    raw = h.rows(goals).table  # underneath: the rows as searched
+    full = whole.rows(np.arange(m.num_vertices)).costs()
+    for g, s in zip(goals, states, strict=True):
+        searched = np.isfinite(raw[g])
+        assert searched[s] and raw[g][s] == full[g][s]  # each agent's state is final
+        np.testing.assert_array_equal(raw[g][searched], full[g][searched])
+        # The search stops beyond the farthest agent: what it leaves is farther still.
+        left = ~searched & np.isfinite(full[g])
+        assert not left.any() or full[g][left].min() > full[g][states[goals == g]].max()
+    assert not np.isfinite(raw[40]).all() and not np.isfinite(raw[300]).all()
+    assert np.isfinite(raw[5][np.isfinite(full[5])]).all()  # its far agent needs it all
+    # Any read sees the whole row: a read beyond finishes the row first.
+    rows = h.rows(goals)
+    assert h.finished_goals == 0
+    np.testing.assert_array_equal(rows.at(states), full[goals, states])
+    assert h.finished_goals == 0  # the agents' own states lie inside
+    everywhere = np.tile(np.arange(whole.num_states), (goals.size, 1))
+    np.testing.assert_array_equal(rows.at(everywhere), full[goals])
+    assert h.finished_goals == 2 and h.computed_goals == 5
+    h.refresh(np.array([7]), np.array([per * 8]))
+    np.testing.assert_array_equal(h.lookup(7), full[7])
+    h.refresh(np.array([9]), np.array([per * 10]))
+    np.testing.assert_array_equal(h.rows(np.array([9])).costs()[9], full[9])
+    with pytest.raises(IndexError, match="state out of range"):
+        h.refresh(np.array([11]), np.array([whole.num_states]))
+
+
+def test_rows_searched_part_of_the_way_do_not_outlive_their_costs() -> None:
+    m = _open_map()
+    w0, w1 = random_costs(m, seed=9), random_costs(m, seed=10)
+    h = HeuristicTable(m, w0, rotations=True, lazy=True)
+    h.refresh(np.array([40, 300]), np.array([4 * 41, 4 * 300]))
+    h.lookup(300)  # finished: a whole row, served stale after new costs
+    h.set_costs(w1)
+    np.testing.assert_array_equal(h.lookup(300), HeuristicTable(m, w0, True).lookup(300))
+    # The part row cannot be finished for the costs it was searched for: it is dropped,
+    # and computed for the new costs when next asked for.
+    np.testing.assert_array_equal(h.lookup(40), HeuristicTable(m, w1, True).lookup(40))
+
+
+def test_a_row_whose_agent_cannot_reach_it_is_searched_whole() -> None:
+    # The search itself, on a chain 3 -> 2 -> 1 -> 0 and a state 4 that reaches nothing
+    # (maps keep one component, so this is the kernel's own case): a row for state 4 runs
+    # out and is whole; the next row, for state 1, stops after it, not marked by the first.
+    pred = np.array([[1], [2], [3], [-1], [-1]], dtype=np.int32)
+    cost = np.ones((5, 1))
+    out = np.zeros((2, 5), dtype=np.float32)
+    partial = np.zeros(2, dtype=bool)
+    guidance._bucket_rows(pred, cost, np.zeros(0), 1 - 1e-9, 3, np.array([0, 0]), out,
+                          np.array([0, 1]), np.array([4, 1], dtype=np.int32),
+                          np.array([0, 1, 2]), 0.0, partial)  # fmt: skip
+    np.testing.assert_array_equal(out, [[0, 1, 2, 3, np.inf], [0, 1, np.inf, np.inf, np.inf]])
+    assert partial.tolist() == [False, True]
+
+
 def test_on_demand_new_costs() -> None:
     m = Map.from_text(RANDOM)
     w0, w1 = random_costs(m, seed=7), random_costs(m, seed=8)

@@ -108,6 +108,32 @@ def test_rows_refreshed_on_demand_plan_as_a_table_rebuilt_at_each_update(monkeyp
     assert lazy.world.to_trace() == whole.world.to_trace()
 
 
+def test_rows_searched_only_around_their_agents_plan_as_whole_rows(monkeypatch):
+    # On a map wide enough that a row's agent needs only part of it, the adapter's rows
+    # are searched that far and finished when a read goes beyond: the same plan as with
+    # whole rows.
+    rng = np.random.default_rng(4)
+    text = "\n".join("".join("@" if rng.random() < 0.1 else "." for _ in range(24))
+                     for _ in range(24))  # fmt: skip
+    m = Map.from_text(text)
+
+    def run():
+        w = resolve("uniform", m)
+        ep = Episode.start(m, "r2", 40, 0, "causal_pibt", HeuristicTable(m, w, True), w,
+                           online=OnlineGuidance(period=16, flow_period=8))  # fmt: skip
+        return ep.run(120)
+
+    part = run()
+    held = part.planner.heuristic
+    assert held.finished_goals > 0  # some rows were searched part of the way
+    whole_refresh = HeuristicTable.refresh
+    monkeypatch.setattr(HeuristicTable, "refresh",
+                        lambda self, goals, states=None: whole_refresh(self, goals))  # fmt: skip
+    whole = run()
+    assert whole.planner.heuristic.finished_goals == 0
+    assert part.world.to_trace() == whole.world.to_trace()
+
+
 @pytest.mark.parametrize(
     "settings",
     [dict(period=0), dict(period=-3), dict(period=4, weight=-1.0), dict(flow_period=-1),

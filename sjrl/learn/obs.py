@@ -160,7 +160,7 @@ class ObservationBuilder:
         obs[:, 2] = np.where(present, np.where(busy[safe], 1.0, -1.0), 0.0)
 
         # One gather from the table, straight into [N, orientation, view, view].
-        cells = np.where(inside, win, 0)[:, None]
+        cells = np.where(inside, win, pos[:, None, None])[:, None]  # see candidate_order
         if rotations:
             states = 4 * cells + np.arange(4)[None, :, None, None]
             own = h.at(4 * pos + ori)
@@ -190,7 +190,7 @@ class ObservationBuilder:
         rotations = _rotations(h.table, self.map.num_vertices)
         nb = self.map.nbr[pos].astype(np.int64)
         valid = nb >= 0
-        safe = np.where(valid, nb, 0)
+        safe = np.where(valid, nb, pos[:, None])  # see candidate_order
         if w is None:
             edge = np.full((pos.size, 4), self.edge_cost)
             wait = np.full(pos.size, self.edge_cost)

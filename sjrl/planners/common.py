@@ -45,7 +45,9 @@ def candidate_order(
     """
     nb = nbr[pos]  # [N, 4]
     valid = nb >= 0
-    safe = np.where(valid, nb, 0)
+    # Blocked neighbours read the agent's own vertex: a row searched only around the
+    # agent (online guidance) is read there without being finished.
+    safe = np.where(valid, nb, pos[:, None])
     keys = np.empty((pos.size, 5), dtype=np.float64)
     if rotates:
         dirs = np.arange(4)[None, :]

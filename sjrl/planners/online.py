@@ -25,7 +25,8 @@ before each timestep's plan the rows of the goals agents have are computed if mi
 older than the costs. Every agent thus plans with its goal's row for the current costs,
 the same plan as with a whole table rebuilt at each update, but only the goals in use
 are searched (a row of the rotation state graph is one bucket-queue Dijkstra; see
-sjrl.guidance). It draws no random numbers: runs stay reproducible.
+sjrl.guidance), each only as far as its agent needs until a read goes beyond. It draws
+no random numbers: runs stay reproducible.
 """
 
 from __future__ import annotations
@@ -102,7 +103,7 @@ class GuidanceAdapter:
             # the others' are needed now, or for the flow's paths.
             new = world.goal != self.goals_then
             if new.any():
-                self.table.refresh(world.goal[new])
+                self.table.refresh(world.goal[new], agent_states(world, planner)[new])
         self.goals_then = world.goal.copy()
         if not (waits_due or flow_due):
             return
@@ -125,7 +126,12 @@ class GuidanceAdapter:
             self.table.set_costs(w)
         planner.heuristic = self.table
         self.updates += 1
-        self.table.refresh(world.goal)
+        self.table.refresh(world.goal, agent_states(world, planner))
+
+
+def agent_states(world, planner) -> np.ndarray:
+    """Each agent's state in the planner's heuristic: ``4 * pos + ori``, or ``pos``."""
+    return 4 * world.pos + world.ori if planner.rotates else world.pos
 
 
 def contraflow(world, planner) -> np.ndarray:
@@ -134,6 +140,8 @@ def contraflow(world, planner) -> np.ndarray:
     ``FLOW_HORIZON`` moves) run along it the other way, from its target into v; 0 where
     there is no edge."""
     rows = planner.heuristic.rows(world.goal)
+    rows.at(agent_states(world, planner))  # finishes a row its agent has left (the paths
+    # descend from there: inside a row searched that far, and the same as in a whole one)
     nbr = world.map.nbr
     moves = np.zeros(nbr.shape, dtype=np.float64)
     _trace_paths(world.pos, world.ori, planner.rotates, rows.table, rows.row, rows.levels,

@@ -73,7 +73,8 @@ def action_keys(world: World, heuristic, w: np.ndarray) -> np.ndarray:
     h = heuristic.rows(world.goal)
     ahead = world.map.nbr[pos, ori]
     keys = np.empty((world.num_agents, 4))
-    keys[:, FW] = np.where(ahead >= 0, w[pos, ori] + h.at(4 * np.maximum(ahead, 0) + ori), np.inf)
+    safe = np.where(ahead >= 0, ahead, pos)  # not vertex 0: see candidate_order
+    keys[:, FW] = np.where(ahead >= 0, w[pos, ori] + h.at(4 * safe + ori), np.inf)
     keys[:, CR] = w[pos, 4] + h.at(4 * pos + (ori + 1) % 4)
     keys[:, CCR] = w[pos, 4] + h.at(4 * pos + (ori + 3) % 4)
     keys[:, W] = w[pos, 4] + h.at(4 * pos + ori)

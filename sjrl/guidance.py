@@ -16,7 +16,8 @@ costs) a compiled breadth-first search counts each state's edges to the goal ins
 the table keeps the counts as uint16: half the memory of float32 and about three times
 faster to compute. Planners read either kind through :class:`CostRows`, as float32 costs.
 A table can take new costs (online guidance): its rows then go stale until refreshed; a
-lazy table computes each goal's row when first asked.
+lazy table computes each goal's row when first asked, and a refresh given the agents'
+states searches each row only as far as they need, finishing it when a read goes beyond.
 """
 
 from __future__ import annotations

@@ -419,7 +419,8 @@ class HeuristicTable:
         if self._all_goals:
             if self._unfilled:
                 self._fill(goals)
-            finish = self._finish if self._partial.any() else None
+            # Float32 rows may be searched part of the way (refresh), now or later.
+            finish = self._finish if self._levels is None else None
             return CostRows(self._table, goals, self._levels, finish)
         slots = self._make_resident(goals)  # may reallocate the buffer: read it after
         return CostRows(self._buffer, slots, self._levels)

@@ -506,7 +506,14 @@ def test_rows_searched_part_of_the_way_do_not_outlive_their_costs() -> None:
     np.testing.assert_array_equal(h.lookup(300), HeuristicTable(m, w0, True).lookup(300))
     # The part row cannot be finished for the costs it was searched for: it is dropped,
     # and computed for the new costs when next asked for.
-    np.testing.assert_array_equal(h.lookup(40), HeuristicTable(m, w1, True).lookup(40))
+    new = HeuristicTable(m, w1, True)
+    np.testing.assert_array_equal(h.lookup(40), new.lookup(40))
+    # Rows handed out before a refresh leaves a row part of the way still read it whole.
+    held = h.rows(np.array([300]))  # stale still: the finished row of w0
+    h.refresh(np.array([300]), np.array([4 * 301]))
+    assert not np.isfinite(held.table[300]).all()
+    np.testing.assert_array_equal(held.at(np.arange(4 * m.num_vertices)[None, :])[0],
+                                  new.lookup(300))  # fmt: skip
 
 
 def test_a_row_whose_agent_cannot_reach_it_is_searched_whole() -> None:

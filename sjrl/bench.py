@@ -63,7 +63,7 @@ from sjrl.errors import GuidanceError, UsageError
 from sjrl.evaluate import checkpoints_for
 from sjrl.guidance import HeuristicTable, resolve
 from sjrl.kinematics import get_model
-from sjrl.planners.online import OnlineGuidance
+from sjrl.planners.online import MEMORY, OnlineGuidance
 from sjrl.pool import Backend, in_fresh_process, map_units
 from sjrl.registry import LEARNED_PLANNERS, PLANNERS
 from sjrl.runner import resolve_guidance
@@ -118,6 +118,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--steady-flow", type=int, default=0, metavar="PERIOD",
         help="run the steady suite with online guidance from planned contraflow of this "
         "period (default 0: off)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--steady-memory", type=float, default=MEMORY, metavar="M",
+        help=f"the share of the last congestion estimate its online guidance keeps at an "
+        f"update (default {MEMORY})",
     )  # fmt: skip
     parser.add_argument(
         "--steady-restart", type=int, default=0, metavar="K",
@@ -386,7 +391,8 @@ def steady_suite(args) -> list[dict]:
     timesteps over ``--steady-seeds`` seeds: does the throughput hold?"""
     online = None
     if args.steady_online or args.steady_flow:
-        online = OnlineGuidance(period=args.steady_online, flow_period=args.steady_flow)
+        online = OnlineGuidance(period=args.steady_online, flow_period=args.steady_flow,
+                                memory=args.steady_memory)
     rows = []
     for map_name in args.steady_maps:
         map_ = find_map(map_name, args.maps)
@@ -419,6 +425,7 @@ def steady_suite(args) -> list[dict]:
                 "first_seed": args.steady_first_seed,
                 "online_guidance": args.steady_online,
                 "flow_guidance": args.steady_flow,
+                "online_guidance_memory": args.steady_memory,
                 "restart_after": args.steady_restart,
                 **{key: _mean_std([r[key] for r in runs]) for key in STEADY_FIGURES},
                 "late_over_early": _late_over_early(runs),

@@ -200,6 +200,13 @@ def _add_overrides(g: argparse._ArgumentGroup) -> None:
         "flow_guidance_weight; default 2.5)",
     )
     g.add_argument(
+        "--online-guidance-memory",
+        type=float,
+        metavar="M",
+        help="share of the last congestion estimate kept at each update, waits and flow "
+        "([planner] online_guidance_memory; default 0.5)",
+    )
+    g.add_argument(
         "--restart-after",
         type=int,
         metavar="K",

@@ -437,7 +437,7 @@ def _run_parallel(scenario, seeds, keep, jobs, show, on_result=None,
 # The [planner] keys that make a planner hold over long runs (sjrl.planners.online and
 # the random restarts of sjrl.planners.base), recorded with every summary.
 PLANNER_OPTIONS = ("online_guidance", "online_guidance_weight", "flow_guidance",
-                   "flow_guidance_weight", "restart_after")  # fmt: skip
+                   "flow_guidance_weight", "online_guidance_memory", "restart_after")  # fmt: skip
 
 
 def describe(scenario: Scenario, setup: Setup) -> dict[str, Any]:

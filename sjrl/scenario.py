@@ -26,6 +26,7 @@ from sjrl.lorr import read_header
 from sjrl.physics.params import DisturbanceParams, RobotParams, level
 from sjrl.planners.online import DEFAULT_FLOW_WEIGHT as FLOW_WEIGHT
 from sjrl.planners.online import DEFAULT_WEIGHT as ONLINE_WEIGHT
+from sjrl.planners.online import MEMORY as ONLINE_MEMORY
 from sjrl.planners.online import OnlineGuidance
 from sjrl.planners.plugin import is_known, is_plugin, planner_models, planner_names
 from sjrl.pool import Backend
@@ -339,11 +340,13 @@ class PlannerSpec:
     checkpoint_graph: bool = True
     # Online guidance (sjrl.planners.online): every this many timesteps the graph adapts
     # to the waits met (0: never, the seed's fixed graph), by this much per waiting agent;
-    # and (flow) to the contraflow the agents' paths plan, by this much per agent.
+    # and (flow) to the contraflow the agents' paths plan, by this much per agent; each
+    # estimate keeps this share of the last at an update.
     online_guidance: int = 0
     online_guidance_weight: float = ONLINE_WEIGHT
     flow_guidance: int = 0
     flow_guidance_weight: float = FLOW_WEIGHT
+    online_guidance_memory: float = ONLINE_MEMORY
     # Random restarts: an agent stuck on its vertex this many timesteps ranks its
     # candidates at random (0: never, the seed's algorithms).
     restart_after: int = 0
@@ -375,7 +378,11 @@ class PlannerSpec:
         for key in ("online_guidance", "flow_guidance", "restart_after"):
             _non_negative_int(getattr(self, key), "planner", key, " (0: off)")
         _numbers({"online_guidance_weight": self.online_guidance_weight,
-                  "flow_guidance_weight": self.flow_guidance_weight}, "planner")  # fmt: skip
+                  "flow_guidance_weight": self.flow_guidance_weight,
+                  "online_guidance_memory": self.online_guidance_memory}, "planner")  # fmt: skip
+        if not self.online_guidance_memory < 1:
+            raise ScenarioError(f"must be in [0, 1), got {_show(self.online_guidance_memory)}",
+                                table="planner", key="online_guidance_memory")  # fmt: skip
         for key in ("online_guidance", "flow_guidance", "restart_after"):
             if is_plugin(self.name) and getattr(self, key):
                 raise ScenarioError(f"must be 0 for a plug-in planner, got {getattr(self, key)}",
@@ -405,7 +412,8 @@ class PlannerSpec:
         if not (self.online_guidance or self.flow_guidance):
             return None
         return OnlineGuidance(self.online_guidance, float(self.online_guidance_weight),
-                              self.flow_guidance, float(self.flow_guidance_weight))  # fmt: skip
+                              self.flow_guidance, float(self.flow_guidance_weight),
+                              float(self.online_guidance_memory))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -831,6 +839,7 @@ FLAG_KEYS: dict[str, tuple[str, str]] = {
     "online_guidance_weight": ("planner", "online_guidance_weight"),
     "flow_guidance": ("planner", "flow_guidance"),
     "flow_guidance_weight": ("planner", "flow_guidance_weight"),
+    "online_guidance_memory": ("planner", "online_guidance_memory"),
     "restart_after": ("planner", "restart_after"),
     "steps": ("run", "steps"),
     "seeds": ("run", "seeds"),

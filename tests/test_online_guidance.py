@@ -73,6 +73,18 @@ def test_the_graph_adapts_at_each_period_to_the_waits_seen():
     )
 
 
+def test_the_memory_sets_how_much_of_the_last_estimate_each_update_keeps():
+    ep = episode(OnlineGuidance(period=10, weight=2.0, flow_period=5, memory=0.8))
+    ep.run(10)
+    flow_then, waits = ep.planner.adapter.flow.copy(), ep.world.wait_count.copy()
+    fresh = contraflow(ep.world, ep.planner)  # what the update at timestep 10 traces
+    ep.step()
+    adapter = ep.planner.adapter
+    assert np.allclose(adapter.congestion, 0.2 * waits / 10)
+    assert np.allclose(adapter.flow, 0.8 * flow_then + 0.2 * fresh)
+    assert (flow_then > 0).any() and (waits > 0).any()
+
+
 def test_online_guidance_is_reproducible_and_changes_the_plan():
     a = episode(OnlineGuidance(period=8)).run(80).world.to_trace()
     b = episode(OnlineGuidance(period=8)).run(80).world.to_trace()
@@ -137,7 +149,8 @@ def test_rows_searched_only_around_their_agents_plan_as_whole_rows(monkeypatch):
 @pytest.mark.parametrize(
     "settings",
     [dict(period=0), dict(period=-3), dict(period=4, weight=-1.0), dict(flow_period=-1),
-     dict(flow_period=2, flow_weight=-1.0), dict(period=3, flow_period=1.5)],
+     dict(flow_period=2, flow_weight=-1.0), dict(period=3, flow_period=1.5),
+     dict(period=4, memory=1.0), dict(period=4, memory=-0.1)],
 )  # fmt: skip
 def test_bad_settings_are_refused(settings):
     with pytest.raises(ValueError, match="online guidance"):
@@ -149,7 +162,10 @@ def test_bad_settings_are_refused(settings):
     [(["--online-guidance", "16", "--restart-after", "8"],
       {"online_guidance": 16, "restart_after": 8, "flow_guidance": 0}),
      (["--flow-guidance", "8", "--flow-guidance-weight", "2"],
-      {"flow_guidance": 8, "flow_guidance_weight": 2.0, "online_guidance": 0})],
+      {"flow_guidance": 8, "flow_guidance_weight": 2.0, "online_guidance": 0,
+       "online_guidance_memory": 0.5}),
+     (["--online-guidance", "8", "--online-guidance-memory", "0.8"],
+      {"online_guidance": 8, "online_guidance_memory": 0.8})],
 )  # fmt: skip
 def test_scenario_keys_and_flags(tmp_path, capsys, flags, options):
     summary = tmp_path / "s.json"

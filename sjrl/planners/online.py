@@ -18,8 +18,9 @@ at its own period:
   lanes. After traffic flow optimisation for lifelong MAPF (Chen et al., AAAI 2024),
   there with a path per agent, here through the goals' shared cost-to-go rows.
 
-Each estimate is averaged over its updates with weights halving per update
-(``MEMORY``), so that the costs follow the traffic without chasing it back and forth.
+Each estimate is averaged over its updates, keeping the share ``memory`` of the last
+estimate at each update (default ``MEMORY``: weights halving per update), so that the
+costs follow the traffic without chasing it back and forth.
 The heuristic follows the new costs: the planner gets a table of its own for them, and
 before each timestep's plan the rows of the goals agents have are computed if missing or
 older than the costs. Every agent thus plans with its goal's row for the current costs,
@@ -43,9 +44,11 @@ DEFAULT_WEIGHT = 10.0  # per agent waiting per timestep
 DEFAULT_FLOW_WEIGHT = 2.5
 # How many moves ahead an agent's planned path counts in the flow estimate.
 FLOW_HORIZON = 32
-# The share of the previous congestion estimate kept at each update. Without memory
-# (0) the costs swing: a jam's corridor empties once it is expensive, and the traffic
-# returns (BENCHMARKS.md: steady state 1.13-1.41 against 1.58-1.66 with 0.5).
+# The share of the previous congestion estimate kept at each update, by default. Without
+# memory (0) the costs swing: a jam's corridor empties once it is expensive, and the
+# traffic returns (BENCHMARKS.md: steady state 1.13-1.41 against 1.58-1.66 with 0.5); a
+# longer one (0.8) holds more steadily on the maps that decay and costs 4-9% elsewhere
+# (fourteenth section).
 MEMORY = 0.5
 # The reverse of direction d (E, S, W, N).
 OPPOSITE = np.array([2, 3, 0, 1])
@@ -55,12 +58,14 @@ OPPOSITE = np.array([2, 3, 0, 1])
 class OnlineGuidance:
     """How often (timesteps; 0: never) and how strongly each congestion term updates the
     graph: observed waits (``period``, ``weight``) and planned flow (``flow_period``,
-    ``flow_weight``). At least one period is positive."""
+    ``flow_weight``), and the share of each estimate kept at an update (``memory``, in
+    [0, 1)). At least one period is positive."""
 
     period: int = 0
     weight: float = DEFAULT_WEIGHT
     flow_period: int = 0
     flow_weight: float = DEFAULT_FLOW_WEIGHT
+    memory: float = MEMORY
 
     def __post_init__(self) -> None:
         for name in ("period", "flow_period"):
@@ -73,6 +78,8 @@ class OnlineGuidance:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"online guidance {name} must be a number >= 0, got {value}")
+        if not 0 <= self.memory < 1:
+            raise ValueError(f"online guidance memory must be in [0, 1), got {self.memory}")
 
 
 class GuidanceAdapter:
@@ -110,9 +117,9 @@ class GuidanceAdapter:
         if waits_due:
             recent = (world.wait_count - self.waits_then) / s.period  # waiting agents per step
             self.waits_then = world.wait_count.copy()
-            self.congestion = MEMORY * self.congestion + (1 - MEMORY) * recent
+            self.congestion = s.memory * self.congestion + (1 - s.memory) * recent
         if flow_due:
-            self.flow = MEMORY * self.flow + (1 - MEMORY) * contraflow(world, planner)
+            self.flow = s.memory * self.flow + (1 - s.memory) * contraflow(world, planner)
         nbr = world.map.nbr
         into = np.where(nbr >= 0, self.congestion[np.maximum(nbr, 0)], 0.0)
         w = self.base.copy()

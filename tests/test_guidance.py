@@ -496,6 +496,21 @@ def test_rows_searched_as_far_as_their_agents_need_read_as_whole_rows(rotations)
         h.refresh(np.array([11]), np.array([whole.num_states]))
 
 
+def test_rows_searched_in_chunks_under_a_progress_bar_are_the_same() -> None:
+    m = _open_map(side=30)
+    w = random_costs(m, seed=9)
+    goals = np.arange(m.num_vertices)
+    assert goals.size >= guidance.PROGRESS_ROWS  # the bar's chunks, agents split across
+    states = 4 * np.roll(goals, 1)
+    plain, shown = HeuristicTable(m, w, True, lazy=True), HeuristicTable(m, w, True, lazy=True)
+    shown.show_progress = True
+    plain.show_progress = False
+    plain.refresh(goals, states)
+    shown.refresh(goals, states)
+    np.testing.assert_array_equal(shown.rows(goals).table, plain.rows(goals).table)
+    assert not np.isfinite(plain.rows(goals).table).all()
+
+
 def test_rows_searched_part_of_the_way_do_not_outlive_their_costs() -> None:
     m = _open_map()
     w0, w1 = random_costs(m, seed=9), random_costs(m, seed=10)

@@ -46,9 +46,9 @@ DEFAULT_FLOW_WEIGHT = 2.5
 FLOW_HORIZON = 32
 # The share of the previous congestion estimate kept at each update, by default. Without
 # memory (0) the costs swing: a jam's corridor empties once it is expensive, and the
-# traffic returns (BENCHMARKS.md: steady state 1.13-1.41 against 1.58-1.66 with 0.5); a
-# longer one (0.8) holds more steadily on the maps that decay and costs 4-9% elsewhere
-# (fourteenth section).
+# traffic returns (BENCHMARKS.md: steady state 1.13-1.41 against 1.58-1.66 with 0.5). A
+# longer one (0.8) holds Paris_1_256_small better but costs random-32-32-10 and
+# empty-32-32 4-7% of their steady state (fourteenth section), so 0.5 stays the default.
 MEMORY = 0.5
 # The reverse of direction d (E, S, W, N).
 OPPOSITE = np.array([2, 3, 0, 1])

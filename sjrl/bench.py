@@ -391,9 +391,11 @@ def steady_suite(args) -> list[dict]:
     timesteps over ``--steady-seeds`` seeds: does the throughput hold?"""
     online = None
     if args.steady_online or args.steady_flow:
-        online = OnlineGuidance(
-            period=args.steady_online, flow_period=args.steady_flow, memory=args.steady_memory
-        )
+        try:
+            online = OnlineGuidance(args.steady_online, flow_period=args.steady_flow,
+                                    memory=args.steady_memory)  # fmt: skip
+        except ValueError as err:  # "online guidance period must be ...": name the flags
+            raise UsageError(f"--steady-online, --steady-flow, --steady-memory: {err}") from None
     rows = []
     for map_name in args.steady_maps:
         map_ = find_map(map_name, args.maps)

@@ -190,13 +190,27 @@ def test_steady_suite_options_and_first_seed_reach_every_run(tmp_path, capsys, m
     code = cli.main(["bench", "--suite", "steady", "--steady-maps", "empty:10x10",
                      "--steady-steps", "40", "--steady-seeds", "2", "--steady-first-seed", "7",
                      "--steady-pairs", "r2:causal_pibt", "--steady-flow", "8",
-                     "--steady-restart", "4", "--agents", "12", "--cpu", "-1",
-                     "--json", str(out), "-q"])  # fmt: skip
+                     "--steady-restart", "4", "--steady-memory", "0.8", "--agents", "12",
+                     "--cpu", "-1", "--json", str(out), "-q"])  # fmt: skip
     assert code == 0
     assert [s for s, _, _ in seen] == [7, 8]
     assert all(o.flow_period == 8 and o.period == 0 and r == 4 for _, o, r in seen)
+    assert all(o.memory == 0.8 for _, o, _ in seen)
     row = json.loads(out.read_text())["steady"][0]
     assert (row["first_seed"], row["flow_guidance"], row["online_guidance"]) == (7, 8, 0)
+    assert row["online_guidance_memory"] == 0.8
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [(["--steady-online", "-3"], "online guidance period must be an integer >= 0, got -3"),
+     (["--steady-flow", "8", "--steady-memory", "1.5"],
+      "online guidance memory must be in [0, 1), got 1.5")],
+)  # fmt: skip
+def test_steady_suite_refuses_bad_online_guidance_in_one_line(flags, message, capsys):
+    assert cli.main(["bench", "--suite", "steady", "--steady-maps", "empty:10x10", *flags]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "--steady-memory" in err and "Traceback" not in err
 
 
 def test_steady_suite_runs_a_learned_planner_with_each_maps_checkpoint(

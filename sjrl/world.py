@@ -161,6 +161,12 @@ class World:
             self._history_ori.append(self.ori.copy())
         return arrived
 
+    @property
+    def state_ids(self) -> np.ndarray:
+        """Each agent's state as the heuristic tables index it: ``4 * pos + ori`` where
+        the model rotates, else ``pos``."""
+        return 4 * self.pos + self.ori if self.model.rotates else self.pos
+
     # Results -------------------------------------------------------------------------
     @property
     def throughput(self) -> float:

@@ -108,9 +108,6 @@ def rollout(
     goal_rows: CostRows | None = None
     before = np.zeros(agents)
 
-    def states() -> np.ndarray:
-        return 4 * world.pos + world.ori if world.model.rotates else world.pos
-
     def propose(_: Episode) -> np.ndarray:
         """Sample every agent's choice and record what PPO needs of timestep t."""
         nonlocal goal_rows, before
@@ -129,11 +126,11 @@ def rollout(
         actions[t] = choice.numpy()
         decision[t] = planner.free(world)  # e.g. Causal PIBT's FREE agents
         goal_rows = distance.rows(world.goal.copy())  # the step hands out new goals
-        before = goal_rows.at(states())
+        before = goal_rows.at(world.state_ids)
         return policy.proposals(world, actions[t])
 
     def reward(_: Episode, __: np.ndarray) -> None:
-        own = -1.0 + (before - goal_rows.at(states()))
+        own = -1.0 + (before - goal_rows.at(world.state_ids))
         rewards[world.t - 1] = shared_rewards(own, *neighbours(world, 2)) if share else own
 
     episode.run(steps, propose, reward)

@@ -110,7 +110,7 @@ class GuidanceAdapter:
             # the others' are needed now, or for the flow's paths.
             new = world.goal != self.goals_then
             if new.any():
-                self.table.refresh(world.goal[new], agent_states(world, planner)[new])
+                self.table.refresh(world.goal[new], world.state_ids[new])
         self.goals_then = world.goal.copy()
         if not (waits_due or flow_due):
             return
@@ -133,12 +133,7 @@ class GuidanceAdapter:
             self.table.set_costs(w)
         planner.heuristic = self.table
         self.updates += 1
-        self.table.refresh(world.goal, agent_states(world, planner))
-
-
-def agent_states(world, planner) -> np.ndarray:
-    """Each agent's state in the planner's heuristic: ``4 * pos + ori``, or ``pos``."""
-    return 4 * world.pos + world.ori if planner.rotates else world.pos
+        self.table.refresh(world.goal, world.state_ids)
 
 
 def contraflow(world, planner) -> np.ndarray:
@@ -147,8 +142,10 @@ def contraflow(world, planner) -> np.ndarray:
     ``FLOW_HORIZON`` moves) run along it the other way, from its target into v; 0 where
     there is no edge."""
     rows = planner.heuristic.rows(world.goal)
-    rows.at(agent_states(world, planner))  # finishes a row its agent has left (the paths
-    # descend from there: inside a row searched that far, and the same as in a whole one)
+    # Finish the rows whose agents have left the part searched for them: the paths descend
+    # from the agents' states, and inside a row searched that far they are those of a
+    # whole row.
+    rows.at(world.state_ids)
     nbr = world.map.nbr
     moves = np.zeros(nbr.shape, dtype=np.float64)
     _trace_paths(world.pos, world.ori, planner.rotates, rows.table, rows.row, rows.levels,
